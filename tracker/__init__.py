@@ -1,0 +1,1 @@
+"""Real-time markerless motion capture from a single depth camera."""

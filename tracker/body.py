@@ -1,0 +1,376 @@
+"""The kinematic chain: parts, degrees of freedom, joint limits, forward kinematics.
+
+The body frame of the rest pose has x to the subject's left, y up and z forward, with the
+origin at the pelvis (midpoint of the hip joints). In the rest pose the arms hang 45 degrees
+below horizontal, legs straight; every part's frame sits at its joint with axes parallel to
+the body frame, so a part's local transform is X^i = T(offset_i) R_i(theta) and its world
+transform W^i = X^1 ... X^parent(i) X^i (the root's also carries the camera placement).
+
+State vector (45 numbers): root translation in the camera frame (metres), root yaw/pitch/roll
+(radians, about the body's up, left and forward axes, relative to standing upright facing a
+level camera), then per joint either a rotation vector in the part frame (3-DOF ball joints:
+spine, neck, shoulders, hips) or angles about fixed axes (clavicles, elbows, wrists, knees,
+ankles).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from tracker.shape import BodyShape
+from tracker.skin import SkinnedMesh
+
+PART_NAMES: tuple[str, ...] = (
+    "pelvis",
+    "abdomen",
+    "chest",
+    "head",
+    "l_clavicle",
+    "l_upper_arm",
+    "l_forearm",
+    "l_hand",
+    "r_clavicle",
+    "r_upper_arm",
+    "r_forearm",
+    "r_hand",
+    "l_thigh",
+    "l_shin",
+    "l_foot",
+    "r_thigh",
+    "r_shin",
+    "r_foot",
+)
+PARTS = {name: i for i, name in enumerate(PART_NAMES)}
+PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 2, 4, 5, 6, 2, 8, 9, 10, 0, 12, 13, 0, 15, 16)
+
+JOINT_NAMES: tuple[str, ...] = (
+    "head",
+    "neck",
+    "chest",
+    "pelvis",
+    "left_shoulder",
+    "left_elbow",
+    "left_wrist",
+    "right_shoulder",
+    "right_elbow",
+    "right_wrist",
+    "left_hip",
+    "left_knee",
+    "left_ankle",
+    "right_hip",
+    "right_knee",
+    "right_ankle",
+)
+
+ARM_REST_ANGLE = np.deg2rad(45.0)  # below horizontal, in the rest pose
+# Body frame (x left, y up, z forward) -> camera frame (x right, y down, z forward) for a
+# subject standing upright facing a level camera.
+BODY_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+@dataclass(frozen=True)
+class Dof:
+    """One degree of freedom: what it moves, how, and how far it may go."""
+
+    name: str
+    part: int
+    kind: str  # "t" translation, "euler" root angle, "rotvec" ball-joint component, "axis"
+    axis: tuple[float, float, float]
+    lower: float
+    upper: float
+
+
+def _arm_dir(side: float) -> np.ndarray:
+    return np.array([side * np.cos(ARM_REST_ANGLE), -np.sin(ARM_REST_ANGLE), 0.0])
+
+
+def _elbow_axis(side: float) -> tuple[float, float, float]:
+    """Hinge axis of elbow and wrist: flexing by a positive angle brings the forearm forward."""
+    axis = np.cross(_arm_dir(side), [0.0, 0.0, 1.0])
+    return tuple(float(a) for a in axis / np.linalg.norm(axis))
+
+
+def _ball(prefix: str, part: str, x: tuple, y: tuple, z: tuple) -> list[Dof]:
+    p = PARTS[part]
+    return [
+        Dof(f"{prefix}.rx", p, "rotvec", (1.0, 0.0, 0.0), *x),
+        Dof(f"{prefix}.ry", p, "rotvec", (0.0, 1.0, 0.0), *y),
+        Dof(f"{prefix}.rz", p, "rotvec", (0.0, 0.0, 1.0), *z),
+    ]
+
+
+def _mirror(lo_hi: tuple[float, float]) -> tuple[float, float]:
+    """Limits of a rotation about y or z for the right side: mirroring x flips their sign."""
+    return (-lo_hi[1], -lo_hi[0])
+
+
+def _side_dofs(s: str, sign: float) -> list[Dof]:
+    """Degrees of freedom of one arm and leg; `sign` is +1 for left, -1 for right."""
+
+    def m(lo_hi: tuple[float, float]) -> tuple[float, float]:
+        return lo_hi if sign > 0 else _mirror(lo_hi)
+
+    flex = _elbow_axis(sign)
+    arm = tuple(float(a) for a in _arm_dir(sign))
+    return [
+        Dof(f"{s}_clavicle.elevate", PARTS[f"{s}_clavicle"], "axis", (0.0, 0.0, sign), -0.3, 0.5),
+        Dof(f"{s}_clavicle.protract", PARTS[f"{s}_clavicle"], "axis", (0.0, -sign, 0.0), -0.3, 0.4),
+        *_ball(f"{s}_shoulder", f"{s}_upper_arm", (-2.8, 1.2), m((-1.6, 1.0)), m((-1.0, 2.6))),
+        Dof(f"{s}_elbow.flex", PARTS[f"{s}_forearm"], "axis", flex, -0.05, 2.6),
+        Dof(f"{s}_elbow.twist", PARTS[f"{s}_forearm"], "axis", arm, -1.4, 1.4),
+        Dof(f"{s}_wrist.flex", PARTS[f"{s}_hand"], "axis", flex, -1.2, 1.2),
+        Dof(f"{s}_wrist.deviate", PARTS[f"{s}_hand"], "axis", (0.0, 0.0, 1.0), -0.6, 0.6),
+    ]
+
+
+def _leg_dofs(s: str, sign: float) -> list[Dof]:
+    def m(lo_hi: tuple[float, float]) -> tuple[float, float]:
+        return lo_hi if sign > 0 else _mirror(lo_hi)
+
+    return [
+        *_ball(f"{s}_hip", f"{s}_thigh", (-2.2, 0.6), m((-0.8, 0.8)), m((-0.5, 1.2))),
+        Dof(f"{s}_knee.flex", PARTS[f"{s}_shin"], "axis", (1.0, 0.0, 0.0), -0.05, 2.6),
+        Dof(f"{s}_ankle.flex", PARTS[f"{s}_foot"], "axis", (1.0, 0.0, 0.0), -0.6, 0.9),
+        Dof(f"{s}_ankle.roll", PARTS[f"{s}_foot"], "axis", (0.0, 0.0, sign), -0.5, 0.5),
+    ]
+
+
+def _build_dofs() -> tuple[Dof, ...]:
+    root = PARTS["pelvis"]
+    dofs = [
+        Dof("root.x", root, "t", (1.0, 0.0, 0.0), -6.0, 6.0),
+        Dof("root.y", root, "t", (0.0, 1.0, 0.0), -6.0, 6.0),
+        Dof("root.z", root, "t", (0.0, 0.0, 1.0), 0.3, 9.0),
+        Dof("root.yaw", root, "euler", (0.0, 1.0, 0.0), -np.inf, np.inf),
+        Dof("root.pitch", root, "euler", (1.0, 0.0, 0.0), -1.5, 1.5),
+        Dof("root.roll", root, "euler", (0.0, 0.0, 1.0), -1.5, 1.5),
+        *_ball("lumbar", "abdomen", (-0.5, 0.9), (-0.6, 0.6), (-0.5, 0.5)),
+        *_ball("thorax", "chest", (-0.4, 0.6), (-0.6, 0.6), (-0.4, 0.4)),
+        *_ball("neck", "head", (-0.8, 0.9), (-1.3, 1.3), (-0.7, 0.7)),
+        *_side_dofs("l", 1.0),
+        *_side_dofs("r", -1.0),
+        *_leg_dofs("l", 1.0),
+        *_leg_dofs("r", -1.0),
+    ]
+    return tuple(dofs)
+
+
+DOFS: tuple[Dof, ...] = _build_dofs()
+DOF_NAMES: tuple[str, ...] = tuple(d.name for d in DOFS)
+N_DOF = len(DOFS)
+LOWER = np.array([d.lower for d in DOFS])
+UPPER = np.array([d.upper for d in DOFS])
+
+
+def dof_index(name: str) -> int:
+    """Position of a named degree of freedom in the state vector."""
+    try:
+        return DOF_NAMES.index(name)
+    except ValueError:
+        raise KeyError(f"no degree of freedom named {name!r}") from None
+
+
+def clamp_to_limits(states: np.ndarray) -> np.ndarray:
+    """States with every degree of freedom pushed inside its anatomical range."""
+    return np.clip(states, LOWER, UPPER)
+
+
+def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula, vectorised: ... x 3 rotation vectors -> ... x 3 x 3 matrices."""
+    theta = np.linalg.norm(rotvec, axis=-1)[..., None, None]
+    k = np.zeros(rotvec.shape[:-1] + (3, 3))
+    x, y, z = rotvec[..., 0], rotvec[..., 1], rotvec[..., 2]
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -z, y, -x
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = z, -y, x
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * k + b * (k @ k)
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """Rotations by `angle` (shape S) about one unit axis -> S x 3 x 3."""
+    return rotvec_to_matrix(np.asarray(angle)[..., None] * np.asarray(axis, dtype=np.float64))
+
+
+def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
+    """Inverse of rotvec_to_matrix (angles in [0, pi])."""
+    from scipy.spatial.transform import Rotation
+
+    flat = matrix.reshape(-1, 3, 3)
+    return Rotation.from_matrix(flat).as_rotvec().reshape(matrix.shape[:-2] + (3,))
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """Rest-pose joint positions of one body shape (body frame, metres)."""
+
+    joint_origins: np.ndarray  # B x 3: where each part's joint sits in the rest pose
+    landmarks: dict[str, tuple[int, np.ndarray]]  # contract joint -> (part, rest position)
+    ends: dict[str, np.ndarray]  # rest positions of segment ends (fingertips, toes, crown)
+
+
+def build_skeleton(shape: BodyShape) -> Skeleton:
+    """Place every joint of the rest pose from the body measurements."""
+    s = shape
+    origins = np.zeros((len(PART_NAMES), 3))
+    lumbar = np.array([0.0, s.lumbar_height, -0.01])
+    thoracic = lumbar + [0.0, s.spine_lower, 0.0]
+    c7 = thoracic + [0.0, s.spine_upper, -0.01]
+    skull_base = c7 + [0.0, s.neck_length, 0.015]
+    head_center = skull_base + [0.0, s.head_center_height, 0.01]
+    origins[PARTS["abdomen"]] = lumbar
+    origins[PARTS["chest"]] = thoracic
+    origins[PARTS["head"]] = c7
+    ends: dict[str, np.ndarray] = {"crown": head_center + [0.0, 0.12 * s.height / 1.75, 0.0]}
+    landmarks: dict[str, tuple[int, np.ndarray]] = {
+        "head": (PARTS["head"], head_center),
+        "neck": (PARTS["head"], skull_base),
+        "chest": (PARTS["chest"], thoracic + [0.0, 0.45 * s.spine_upper, 0.0]),
+        "pelvis": (PARTS["pelvis"], np.zeros(3)),
+    }
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        word = "left" if sign > 0 else "right"
+        sternoclavicular = c7 + [sign * 0.025, -0.045, 0.05]
+        shoulder = np.array([sign * s.shoulder_width / 2, c7[1] - 0.035, c7[2] - 0.005])
+        arm = _arm_dir(sign)
+        elbow = shoulder + s.upper_arm * arm
+        wrist = elbow + s.forearm * arm
+        hip = np.array([sign * s.hip_width / 2, 0.0, 0.0])
+        knee = hip + [0.0, -s.thigh, 0.0]
+        ankle = knee + [0.0, -s.shin, 0.0]
+        origins[PARTS[f"{side}_clavicle"]] = sternoclavicular
+        origins[PARTS[f"{side}_upper_arm"]] = shoulder
+        origins[PARTS[f"{side}_forearm"]] = elbow
+        origins[PARTS[f"{side}_hand"]] = wrist
+        origins[PARTS[f"{side}_thigh"]] = hip
+        origins[PARTS[f"{side}_shin"]] = knee
+        origins[PARTS[f"{side}_foot"]] = ankle
+        ends[f"{side}_fingertip"] = wrist + s.hand * arm
+        ends[f"{side}_toe"] = ankle + [0.0, -s.ankle_height + 0.02, 0.72 * s.foot_length]
+        ends[f"{side}_heel"] = ankle + [0.0, -s.ankle_height + 0.03, -0.22 * s.foot_length]
+        for joint, part, pos in (
+            ("shoulder", "upper_arm", shoulder),
+            ("elbow", "forearm", elbow),
+            ("wrist", "hand", wrist),
+            ("hip", "thigh", hip),
+            ("knee", "shin", knee),
+            ("ankle", "foot", ankle),
+        ):
+            landmarks[f"{word}_{joint}"] = (PARTS[f"{side}_{part}"], pos)
+    return Skeleton(origins, landmarks, ends)
+
+
+class BodyModel:
+    """One person's body: skeleton, joint limits, skinned meshes; poses batches of states."""
+
+    def __init__(self, shape: BodyShape | None = None) -> None:
+        self.shape = shape or BodyShape()
+        self.skeleton = build_skeleton(self.shape)
+        origins = self.skeleton.joint_origins
+        parents = np.array(PARENTS)
+        self._offsets = origins - np.where(parents[:, None] >= 0, origins[parents], 0.0)
+        self._landmark_parts = np.array([self.skeleton.landmarks[j][0] for j in JOINT_NAMES])
+        self._landmark_rest = np.array([self.skeleton.landmarks[j][1] for j in JOINT_NAMES])
+
+    n_dof = N_DOF
+    n_parts = len(PART_NAMES)
+
+    @cached_property
+    def tracking_mesh(self) -> SkinnedMesh:
+        """The coarse mesh the likelihood renders (at most ~3,000 triangles)."""
+        from tracker.mesh import build_mesh
+
+        return build_mesh(self.shape, "tracking")
+
+    @cached_property
+    def display_mesh(self) -> SkinnedMesh:
+        """The finer mesh shown to people."""
+        from tracker.mesh import build_mesh
+
+        return build_mesh(self.shape, "display")
+
+    def standing_state(
+        self, position: np.ndarray | tuple[float, float, float] = (0.0, 0.0, 2.5), yaw: float = 0.0
+    ) -> np.ndarray:
+        """Upright, arms down by the sides, pelvis at `position` (camera frame), facing the camera
+        when yaw = 0."""
+        state = np.zeros(N_DOF)
+        state[:3] = position
+        state[3] = yaw
+        arms_down = np.pi / 2 - ARM_REST_ANGLE - 0.2
+        state[dof_index("l_shoulder.rz")] = -arms_down
+        state[dof_index("r_shoulder.rz")] = arms_down
+        state[dof_index("l_elbow.flex")] = 0.15
+        state[dof_index("r_elbow.flex")] = 0.15
+        return state
+
+    def local_rotations(self, states: np.ndarray) -> np.ndarray:
+        """N x D states -> N x B x 3 x 3 rotations of each part relative to its parent."""
+        states = np.asarray(states, dtype=np.float64)
+        n = states.shape[0]
+        rot = np.broadcast_to(np.eye(3), (n, self.n_parts, 3, 3)).copy()
+        # Root: camera placement, then yaw about up, pitch about left, roll about forward.
+        yaw, pitch, roll = states[:, 3], states[:, 4], states[:, 5]
+        rot[:, 0] = (
+            BODY_TO_CAMERA
+            @ axis_angle_matrix(np.array([0.0, 1.0, 0.0]), yaw)
+            @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), pitch)
+            @ axis_angle_matrix(np.array([0.0, 0.0, 1.0]), roll)
+        )
+        i = 6
+        while i < N_DOF:
+            dof = DOFS[i]
+            if dof.kind == "rotvec":
+                rot[:, dof.part] = rot[:, dof.part] @ rotvec_to_matrix(states[:, i : i + 3])
+                i += 3
+            else:
+                rot[:, dof.part] = rot[:, dof.part] @ axis_angle_matrix(
+                    np.array(dof.axis), states[:, i]
+                )
+                i += 1
+        return rot
+
+    def world_transforms(self, states: np.ndarray) -> np.ndarray:
+        """N x D states -> N x B x 4 x 4 world (camera-frame) transforms W^i of every part."""
+        states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        n = states.shape[0]
+        rot = self.local_rotations(states)
+        world = np.zeros((n, self.n_parts, 4, 4))
+        world[:, :, 3, 3] = 1.0
+        for b, parent in enumerate(PARENTS):
+            if parent < 0:
+                world[:, b, :3, :3] = rot[:, b]
+                world[:, b, :3, 3] = states[:, :3]
+                continue
+            pw = world[:, parent]
+            world[:, b, :3, :3] = pw[:, :3, :3] @ rot[:, b]
+            world[:, b, :3, 3] = pw[:, :3, :3] @ self._offsets[b] + pw[:, :3, 3]
+        return world
+
+    def skin_matrices(self, states: np.ndarray) -> np.ndarray:
+        """N x D states -> N x B x 4 x 4 matrices carrying rest-pose points to the camera frame."""
+        world = self.world_transforms(states)
+        # inv(W_rest^i) is a pure translation by -origin_i since rest frames are unrotated.
+        skin = world.copy()
+        skin[..., :3, 3] -= np.einsum("nbij,bj->nbi", world[..., :3, :3], self.skeleton.joint_origins)
+        return skin
+
+    def joints(self, states: np.ndarray, world: np.ndarray | None = None) -> np.ndarray:
+        """N x D states -> N x 16 x 3 contract joints in the camera frame (metres)."""
+        if world is None:
+            world = self.world_transforms(states)
+        local = self._landmark_rest - self.skeleton.joint_origins[self._landmark_parts]
+        w = world[:, self._landmark_parts]
+        return np.einsum("njab,jb->nja", w[..., :3, :3], local) + w[..., :3, 3]
+
+    def points_on_parts(self, states: np.ndarray, parts: np.ndarray, rest_points: np.ndarray) -> np.ndarray:
+        """Rest-pose points rigidly attached to `parts` -> N x P x 3 camera-frame positions."""
+        world = self.world_transforms(states)
+        local = rest_points - self.skeleton.joint_origins[parts]
+        w = world[:, parts]
+        return np.einsum("njab,jb->nja", w[..., :3, :3], local) + w[..., :3, 3]

@@ -1,0 +1,178 @@
+"""Depth rendering of posed-body hypotheses and the per-pixel error the likelihood is built on.
+
+One interface, two implementations: `render_gl` (moderngl on EGL, many hypotheses per draw,
+the fast path) and `render_ref` (numpy z-buffer, slow and obviously right, what tests hold
+the GL path to). `make_renderer` picks one.
+
+The error model lives here, once: `ErrorModel` documents it, `pixel_errors` is its numpy
+definition, and the GL error shader is tested against that function.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Literal, Self
+
+import numpy as np
+
+from tracker.skin import SkinnedMesh
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera, OpenCV convention (x right, y down, z forward, metres).
+
+    A camera-frame point (x, y, z) lands at pixel u = fx x / z + cx, v = fy y / z + cy, pixel
+    centres at integer (u, v) as in the recording contract. Surfaces outside [near, far] (z,
+    metres) are not drawn.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    near: float = 0.1
+    far: float = 10.0
+
+    @classmethod
+    def from_intrinsics(cls, width: int, height: int, intrinsics: np.ndarray) -> Camera:
+        """Camera from a recording's `intrinsics` array (fx, fy, cx, cy)."""
+        fx, fy, cx, cy = (float(x) for x in np.asarray(intrinsics, dtype=np.float64))
+        return cls(int(width), int(height), fx, fy, cx, cy)
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """Per-pixel error between a rendered depth z_r and the measured subject depth z_m.
+
+    Both depths are z in metres, 0 where there is no body (rendered) or no subject (measured).
+    With T = truncation_m:
+
+    - both present: min(d, T), where d = |z_r(p) - z_m(p)| if window == 0; with window = w > 0,
+      d is the minimum of |z_r(q) - z_m(p)| over the rendered pixels q of the (2w+1)^2
+      neighbourhood of p (inside the image), so a ray that hits the body one pixel beside where
+      the model puts it is not punished for the sub-pixel miss;
+    - only one of them present: T (body where the subject is not, or subject left unexplained);
+    - neither: 0.
+
+    A hypothesis' error sum is the sum over all pixels, in metres; the likelihood turns sums
+    into log-likelihoods.
+    """
+
+    truncation_m: float = 0.1
+    window: int = 0
+
+    def __post_init__(self) -> None:
+        if not self.truncation_m > 0:
+            raise ValueError(f"truncation_m must be positive, got {self.truncation_m}")
+        if self.window < 0:
+            raise ValueError(f"window must be >= 0, got {self.window}")
+
+
+def pixel_errors(rendered: np.ndarray, measured: np.ndarray, model: ErrorModel) -> np.ndarray:
+    """The per-pixel error of `ErrorModel`: (..., H, W) rendered, (H, W) measured -> (..., H, W).
+
+    This is the definition; the GL error shader implements the same and is tested against it.
+    """
+    rendered = np.asarray(rendered, dtype=np.float64)
+    measured = np.asarray(measured, dtype=np.float64)
+    t, w = model.truncation_m, model.window
+    has_r, has_m = rendered > 0, measured > 0
+    if w == 0:
+        d = np.abs(rendered - measured)
+    else:
+        h, wd = rendered.shape[-2:]
+        pad = [(0, 0)] * (rendered.ndim - 2) + [(w, w), (w, w)]
+        padded = np.pad(rendered, pad)  # outside the image counts as not rendered
+        d = np.full(rendered.shape, np.inf)
+        for dy in range(2 * w + 1):
+            for dx in range(2 * w + 1):
+                q = padded[..., dy : dy + h, dx : dx + wd]
+                d = np.minimum(d, np.where(q > 0, np.abs(q - measured), np.inf))
+    return np.where(has_r & has_m, np.minimum(d, t), np.where(has_r ^ has_m, t, 0.0))
+
+
+class OpenGLUnavailable(RuntimeError):
+    """No EGL/OpenGL context could be created, so the GL renderer cannot run."""
+
+
+class DepthRenderer(ABC):
+    """Renders a skinned mesh in many poses and scores each against one observed frame.
+
+    Skinning matrices are N x B x 4 x 4 and carry rest-pose points to the camera frame (see
+    `tracker.skin.skin_vertices`). Call `set_mesh` once and `set_observation` per frame.
+    """
+
+    def __init__(self, camera: Camera, error_model: ErrorModel) -> None:
+        self.camera = camera
+        self.error_model = error_model
+        self.mesh: SkinnedMesh | None = None
+        self.observation: np.ndarray | None = None
+        self._n_bones = 0
+
+    def set_mesh(self, mesh: SkinnedMesh) -> None:
+        """Use this mesh for every later call."""
+        self.mesh = mesh
+        self._n_bones = int(mesh.bone_indices.max()) + 1
+
+    def set_observation(self, subject_depth: np.ndarray) -> None:
+        """Score against this (H, W) subject depth, metres, 0 where there is no subject."""
+        depth = np.asarray(subject_depth, dtype=np.float32)
+        shape = (self.camera.height, self.camera.width)
+        if depth.shape != shape:
+            raise ValueError(f"subject depth must have shape {shape} (H, W), got {depth.shape}")
+        self.observation = np.ascontiguousarray(depth)
+
+    @abstractmethod
+    def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
+        """(N, B, 4, 4) skinning matrices -> (N,) float64 error sums (metres, see ErrorModel)."""
+
+    @abstractmethod
+    def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
+        """(N, B, 4, 4) skinning matrices -> (N, H, W) float32 depth z, metres, 0 = no body."""
+
+    def close(self) -> None:
+        """Release what the renderer holds (GL context); the default holds nothing."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _checked(self, skin_matrices: np.ndarray, need_observation: bool) -> np.ndarray:
+        """Validate a call's inputs; return the matrices as float32 (N, B, 4, 4)."""
+        if self.mesh is None:
+            raise RuntimeError("call set_mesh() before rendering")
+        if need_observation and self.observation is None:
+            raise RuntimeError("call set_observation() before asking for errors")
+        m = np.asarray(skin_matrices, dtype=np.float32)
+        if m.ndim != 4 or m.shape[2:] != (4, 4) or m.shape[1] < self._n_bones:
+            raise ValueError(
+                f"skin matrices must have shape (N, B >= {self._n_bones}, 4, 4), got {m.shape}"
+            )
+        return m
+
+
+def make_renderer(
+    camera: Camera,
+    error_model: ErrorModel,
+    backend: Literal["gl", "ref"] = "gl",
+    batch: int = 256,
+) -> DepthRenderer:
+    """The renderer for `backend`: "gl" (fast; raises OpenGLUnavailable without EGL) or "ref".
+
+    `batch` is how many hypotheses the GL renderer draws per pass (tiles of one atlas).
+    """
+    if backend == "gl":
+        from tracker.render_gl import GLDepthRenderer
+
+        return GLDepthRenderer(camera, error_model, batch=batch)
+    if backend == "ref":
+        from tracker.render_ref import RefDepthRenderer
+
+        return RefDepthRenderer(camera, error_model)
+    raise ValueError(f'backend must be "gl" or "ref", got {backend!r}')
