@@ -20,6 +20,7 @@ from functools import cached_property
 
 import numpy as np
 
+from tracker.recording import JOINT_NAMES
 from tracker.shape import BodyShape
 from tracker.skin import SkinnedMesh
 
@@ -46,24 +47,6 @@ PART_NAMES: tuple[str, ...] = (
 PARTS = {name: i for i, name in enumerate(PART_NAMES)}
 PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 2, 4, 5, 6, 2, 8, 9, 10, 0, 12, 13, 0, 15, 16)
 
-JOINT_NAMES: tuple[str, ...] = (
-    "head",
-    "neck",
-    "chest",
-    "pelvis",
-    "left_shoulder",
-    "left_elbow",
-    "left_wrist",
-    "right_shoulder",
-    "right_elbow",
-    "right_wrist",
-    "left_hip",
-    "left_knee",
-    "left_ankle",
-    "right_hip",
-    "right_knee",
-    "right_ankle",
-)
 
 ARM_REST_ANGLE = np.deg2rad(45.0)  # below horizontal, in the rest pose
 # Body frame (x left, y up, z forward) -> camera frame (x right, y down, z forward) for a

@@ -15,12 +15,14 @@ Checked against every clip in shared/motion (offsets of the zero pose):
   the arms hang straight down (elbow and wrist offsets are along -Y), and its arm joints
   use channel order Z X Y where everything else in cgspeed files is Z Y X. 43-joint: arms
   out along +-X with the forearms angled slightly forwards, legs nearly straight down.
-- The MotionBuilder clips start with cgspeed's added T-pose (frame 0, a jump of 80-150
-  degrees to frame 1). The 3dsMax clips here do not: their frame 0 continues smoothly into
-  frame 1. The 43-joint clips start with an added all-zero pose and blend from it into the
-  capture over the next four frames (a joint moves 20-25 degrees per frame, far beyond any
-  real motion at 120 fps, then settles). `load_motion` therefore finds the added pose from
-  the data (see `_added_lead_frames`) instead of trusting the family.
+- The MotionBuilder clips start with cgspeed's added T-pose (frame 0; some joint turns
+  90-180 degrees to frame 1). The 3dsMax clips here do not, whatever the README says: their
+  frame 0 runs smoothly into frame 1. The 43-joint clips start with an added near-zero pose
+  and blend out of it over frames 1-4 (joints still turn 6-28 degrees a frame, landmarks
+  move at 7 m/s or more), so their first five frames are not capture. `load_motion` finds
+  such lead frames in the data (`_added_lead_frames`) rather than trusting the family.
+- The 43-joint skeleton is the same in all seven clips (subjects 02, 05, 13 and 14): the
+  motion was retargeted onto one figure, so its bone lengths are not the subject's.
 - The CMU roots (Hips) sit about 9 cm above the hip joints (which hang off LHipJoint and
   RHipJoint) and the 43-joint root (hip) about 3 cm below them, so `pelvis` is always
   computed as the midpoint of the two hip joints, never taken from the root.
@@ -71,13 +73,6 @@ class BvhSkeleton:
     def n_channels(self) -> int:
         return sum(len(c) for c in self.channels)
 
-    def index(self, name: str) -> int:
-        """Index of a joint by name; KeyError names the missing joint."""
-        try:
-            return self.names.index(name)
-        except ValueError:
-            raise KeyError(f"no joint named {name!r} in this skeleton") from None
-
 
 @dataclass(frozen=True)
 class BvhMotion:
@@ -109,7 +104,7 @@ class Motion:
     positions: (T, L, 3) float64; rotations: (T, L, 3, 3) float64, the world rotation of
     the BVH joint each landmark comes from, relative to the file's zero pose (so identity
     when every channel is zero, which is `rest_positions`, (L, 3)). first_frame: the file
-    frame that became frame 0 (1 where an added T-pose or zero pose was dropped).
+    frame that became frame 0, after an added T-pose or zero pose (and its blend) is dropped.
     """
 
     names: tuple[str, ...]
@@ -211,7 +206,9 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
                 tokens.expect("Site")
                 joint(name + _END_SUFFIX, me, end_site=True)
             else:
-                expected = "OFFSET or '}'" if end_site else "OFFSET, CHANNELS, JOINT, End Site or '}'"
+                expected = (
+                    "OFFSET or '}'" if end_site else "OFFSET, CHANNELS, JOINT, End Site or '}'"
+                )
                 raise tokens.fail(
                     f"{line} has unknown keyword {tok!r} in joint {name!r} (expected {expected})"
                 )
@@ -225,7 +222,9 @@ def _parse_hierarchy(tokens: _Tokens) -> BvhSkeleton:
         tokens.pos += 1
         joint(tokens.take("the root joint's name"), -1, end_site=False)
     if tokens.peek() is not None:
-        raise tokens.fail(f"{tokens.where()} has {tokens.peek()!r} where ROOT or MOTION was expected")
+        raise tokens.fail(
+            f"{tokens.where()} has {tokens.peek()!r} where ROOT or MOTION was expected"
+        )
     return BvhSkeleton(
         names=tuple(names),
         parents=np.array(parents, dtype=np.int64),
@@ -243,15 +242,18 @@ def _parse_channels(tokens: _Tokens, joint: str, line: str) -> tuple[str, ...]:
         tok = tokens.peek()
         if tok not in _CHANNEL_NAMES or tok in found:
             listed = " ".join(found) or "none"
+            after = "the end of the HIERARCHY" if tok is None else f"{tok!r}, not a channel name"
             raise tokens.fail(
                 f"{line} declares {count_tok} channels for joint {joint!r} but lists {listed}"
-                f" followed by {tok!r}, which is not a new channel name"
+                f" followed by {after}"
             )
         found.append(tokens.take("a channel name"))
     return tuple(found)
 
 
-def _parse_motion(path: Path, lines: list[str], first: int, n_channels: int) -> tuple[float, np.ndarray]:
+def _parse_motion(
+    path: Path, lines: list[str], first: int, n_channels: int
+) -> tuple[float, np.ndarray]:
     """Read 'Frames:', 'Frame Time:' and the frame lines that follow the MOTION line."""
 
     def fail(problem: str) -> BvhError:
@@ -260,9 +262,10 @@ def _parse_motion(path: Path, lines: list[str], first: int, n_channels: int) -> 
     body = [(n + 1, line) for n, line in enumerate(lines[first:], start=first) if line.strip()]
 
     def header(i: int, label: str) -> str:
-        if i >= len(body) or not body[i][1].strip().startswith(label):
+        words = " ".join(body[i][1].split()) if i < len(body) else ""
+        if not words.startswith(label):
             raise fail(f"the MOTION section lacks its '{label}' line")
-        return body[i][1].strip()[len(label):].strip()
+        return words[len(label) :].strip()
 
     frames_tok = header(0, "Frames:")
     if not frames_tok.isdigit():
@@ -277,10 +280,13 @@ def _parse_motion(path: Path, lines: list[str], first: int, n_channels: int) -> 
         raise fail(f"line {body[1][0]} has frame time {time_tok!r}, which is not positive")
 
     rows = body[2:]
-    cells = [line.split() for _, line in rows]
-    for k, ((line_no, _), row) in enumerate(zip(rows, cells, strict=True)):
+    if len(rows) > n_frames:
+        raise fail(f"the header says Frames: {n_frames} but {len(rows)} frames follow")
+    values = np.empty((n_frames, n_channels))
+    for k, (line_no, line) in enumerate(rows):
+        row = line.split()
         if len(row) != n_channels:
-            if k == len(rows) - 1 and len(row) < n_channels and len(rows) <= n_frames:
+            if k == len(rows) - 1 and len(row) < n_channels:
                 raise fail(
                     f"line {line_no} stops after {len(row)} of the {n_channels} values of a"
                     " frame, so the file is truncated"
@@ -289,28 +295,19 @@ def _parse_motion(path: Path, lines: list[str], first: int, n_channels: int) -> 
                 f"line {line_no} has {len(row)} values but the HIERARCHY declares"
                 f" {n_channels} channels"
             )
-    if len(rows) != n_frames:
-        hint = ", so the file is truncated" if len(rows) < n_frames else ""
-        raise fail(f"the header says Frames: {n_frames} but {len(rows)} frames follow{hint}")
-    try:
-        values = np.array([v for row in cells for v in row], dtype=np.float64)
-    except ValueError:
-        line_no, bad = _first_non_number(rows, cells)
-        raise fail(f"line {line_no} has {bad!r} where a number was expected") from None
+        try:
+            values[k] = np.asarray(row, dtype=np.float64)
+        except ValueError as err:
+            raise fail(f"line {line_no} holds a value that is not a number ({err})") from None
+    if len(rows) < n_frames:
+        raise fail(
+            f"the header says Frames: {n_frames} but only {len(rows)} frames follow,"
+            " so the file is truncated"
+        )
     if not np.isfinite(values).all():
-        line_no = rows[int(np.flatnonzero(~np.isfinite(values))[0]) // n_channels][0]
+        line_no = rows[int(np.flatnonzero(~np.isfinite(values).all(axis=1))[0])][0]
         raise fail(f"line {line_no} has a non-finite value")
-    return frame_time, values.reshape(n_frames, n_channels)
-
-
-def _first_non_number(rows: list[tuple[int, str]], cells: list[list[str]]) -> tuple[int, str]:
-    for (line_no, _), row in zip(rows, cells, strict=True):
-        for tok in row:
-            try:
-                float(tok)
-            except ValueError:
-                return line_no, tok
-    raise AssertionError("every value parses")  # only called after a conversion failed
+    return frame_time, values
 
 
 def parse_bvh(path: str | Path) -> BvhMotion:
@@ -323,7 +320,9 @@ def parse_bvh(path: str | Path) -> BvhMotion:
     lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
     motion_at = next((n for n, line in enumerate(lines) if line.split()[:1] == ["MOTION"]), None)
     if motion_at is None:
-        raise BvhError(f"Cannot read BVH file {path}: it has no MOTION section.")
+        raise BvhError(
+            f"Cannot read BVH file {path}: it has no MOTION line, so it is truncated or not BVH."
+        )
     skeleton = _parse_hierarchy(_Tokens(path, lines[:motion_at]))
     if skeleton.n_channels == 0:
         raise BvhError(f"Cannot read BVH file {path}: its HIERARCHY declares no channels.")
@@ -387,8 +386,9 @@ def forward_kinematics(skeleton: BvhSkeleton, values: np.ndarray) -> tuple[np.nd
 # --- families and canonical landmarks ----------------------------------------------------
 
 
-class _EndBelow(NamedTuple):
-    """The first End Site in the subtree of a joint (finger chains are named differently)."""
+class _TipBelow(NamedTuple):
+    """The leaf (End Site) reached from a joint through first children: the tip of a chain
+    whose joints are named differently from clip to clip (LeftHandIndex1 or LFingers)."""
 
     joint: str
 
@@ -396,11 +396,11 @@ class _EndBelow(NamedTuple):
 class _Source(NamedTuple):
     """Where a landmark comes from: the mean position of `at`, the rotation of `turn`."""
 
-    at: tuple[str | _EndBelow, ...]
-    turn: str | _EndBelow
+    at: tuple[str | _TipBelow, ...]
+    turn: str | _TipBelow
 
 
-def _joint(name: str | _EndBelow) -> _Source:
+def _joint(name: str | _TipBelow) -> _Source:
     return _Source((name,), name)
 
 
@@ -408,67 +408,48 @@ def _mid(a: str, b: str, turn: str) -> _Source:
     return _Source((a, b), turn)
 
 
-def _cgspeed_limbs(collar: str, shoulder: str, elbow: str, wrist: str, hand: str,
-                   hip: str, knee: str, ankle: str, toe: str) -> dict[str, _Source]:
-    """Both cgspeed namings give each limb with the same pattern of Left/Right names."""
+def _limbs(left: str, right: str, **patterns: str | _TipBelow) -> dict[str, _Source]:
+    """Both sides of each limb landmark from one joint-name pattern; "{s}" is the side."""
     out: dict[str, _Source] = {}
-    for side, prefix in (("l", "Left"), ("r", "Right")):
-        def name(pattern: str) -> str:
-            return pattern.format(s=prefix, c=prefix[0], lc=prefix[0].lower())
-        out |= {
-            f"{side}_clavicle": _joint(name(collar)),
-            f"{side}_shoulder": _joint(name(shoulder)),
-            f"{side}_elbow": _joint(name(elbow)),
-            f"{side}_wrist": _joint(name(wrist)),
-            f"{side}_hand_end": _joint(_EndBelow(name(hand))),
-            f"{side}_hip": _joint(name(hip)),
-            f"{side}_knee": _joint(name(knee)),
-            f"{side}_ankle": _joint(name(ankle)),
-            f"{side}_toe": _joint(name(toe)),
-        }
+    for side, s in (("l", left), ("r", right)):
+        for part, pattern in patterns.items():
+            if isinstance(pattern, _TipBelow):
+                out[f"{side}_{part}"] = _joint(_TipBelow(pattern.joint.format(s=s)))
+            else:
+                out[f"{side}_{part}"] = _joint(pattern.format(s=s))
     return out
 
 
-def _daz_limbs() -> dict[str, _Source]:
-    out: dict[str, _Source] = {}
-    for s in "lr":
-        out |= {
-            f"{s}_clavicle": _joint(f"{s}Collar"),
-            f"{s}_shoulder": _joint(f"{s}Shldr"),
-            f"{s}_elbow": _joint(f"{s}ForeArm"),
-            f"{s}_wrist": _joint(f"{s}Hand"),
-            f"{s}_hand_end": _joint(_EndBelow(f"{s}Mid1")),
-            f"{s}_hip": _joint(f"{s}Thigh"),
-            f"{s}_knee": _joint(f"{s}Shin"),
-            f"{s}_ankle": _joint(f"{s}Foot"),
-            f"{s}_toe": _joint(_EndBelow(f"{s}Foot")),
-        }
-    return out
-
-
-# What each canonical landmark is taken from, per family. A landmark's rotation is that of
-# the joint it sits on (an End Site carries its parent's rotation); pelvis carries the root's.
+# What each canonical landmark is taken from. "tip of X" is the End Site reached from X
+# through first children; "mid" is a midpoint. A landmark's rotation is that of the joint it
+# sits on (an End Site carries its parent's), except pelvis (the root's: Hips or hip) and the
+# 43-joint head_top (head's).
 #
-# cgspeed MotionBuilder: pelvis = mid(LeftUpLeg, RightUpLeg) turned by Hips; lumbar = Spine
-#   (top of the lower back, ~19 cm above the hips); chest = Spine1; neck_base = Neck, which
-#   sits on Spine1 because these files drop the thorax length; skull_base = Head;
-#   head_top = Head's End Site; clavicle = LeftShoulder, shoulder = LeftArm,
-#   elbow = LeftForeArm, wrist = LeftHand; hand_end = the End Site below LeftFingerBase (its
-#   chain is LeftHandIndex1 or LFingers depending on the clip; the wrist bone's length is
-#   dropped, so this is only ~7 cm from the wrist); hip = LeftUpLeg, knee = LeftLeg,
-#   ankle = LeftFoot, toe = LeftToeBase (ball of the foot, not the End Site at the tip).
-# cgspeed 3dsMax (same tree, other names): pelvis = mid(LeftHip, RightHip) turned by Hips;
-#   lumbar = Chest; chest = Chest2; neck_base = lowerneck (on Chest2, as above);
-#   skull_base = Head; head_top = Head's End Site; clavicle = LeftCollar,
-#   shoulder = LeftShoulder, elbow = LeftElbow, wrist = LeftWrist; hand_end = the End Site
-#   below lhand (LFingers); hip = LeftHip, knee = LeftKnee, ankle = LeftAnkle, toe = LeftToe.
-# 43-joint: pelvis = mid(lThigh, rThigh) turned by hip (lThigh hangs off lButtock);
-#   lumbar = abdomen; chest = chest; neck_base = neck; skull_base = head; head_top = midpoint
-#   of leftEye and rightEye turned by head (there is no head End Site; eye level is ~8 cm
-#   above and in front of the head joint, short of the crown); clavicle = lCollar,
-#   shoulder = lShldr, elbow = lForeArm, wrist = lHand; hand_end = the End Site of the
-#   middle finger (below lMid1); hip = lThigh, knee = lShin, ankle = lFoot; toe = lFoot's
-#   End Site (~13 cm in front of the ankle).
+#   landmark    cgspeed MotionBuilder       cgspeed 3dsMax           43-joint
+#   pelvis      mid LeftUpLeg, RightUpLeg   mid LeftHip, RightHip    mid lThigh, rThigh
+#   lumbar      Spine                       Chest                    abdomen
+#   chest       Spine1                      Chest2                   chest
+#   neck_base   Neck                        lowerneck                neck
+#   skull_base  Head                        Head                     head
+#   head_top    tip of Head                 tip of Head              mid leftEye, rightEye
+#   l_clavicle  LeftShoulder                LeftCollar               lCollar
+#   l_shoulder  LeftArm                     LeftShoulder             lShldr
+#   l_elbow     LeftForeArm                 LeftElbow                lForeArm
+#   l_wrist     LeftHand                    LeftWrist                lHand
+#   l_hand_end  tip of LeftHand             tip of LeftWrist         tip of lMid1
+#   l_hip       LeftUpLeg                   LeftHip                  lThigh
+#   l_knee      LeftLeg                     LeftKnee                 lShin
+#   l_ankle     LeftFoot                    LeftAnkle                lFoot
+#   l_toe       LeftToeBase                 LeftToe                  tip of lFoot
+#   r_*         likewise with Right         likewise with Right      likewise with r
+#
+# Consequences of the files' own skeletons: cgspeed files drop the thorax length, so
+# neck_base and both clavicles sit on chest (the clavicles on the midline), and the torso is
+# about 12 cm short; MotionBuilder files also drop the wrist bone, so hand_end (through
+# LeftFingerBase and LeftHandIndex1 or LFingers, by clip) is only ~7 cm past the wrist.
+# cgspeed toe is the ball of the foot (its End Site is ~6 cm further); the 43-joint foot has
+# only an End Site, ~13 cm ahead of the ankle. The 43-joint head has no End Site: head_top is
+# eye level, ~8 cm above and ~8 cm in front of the head joint, short of the crown.
 _FAMILIES: dict[str, dict[str, _Source]] = {
     "cgspeed_motionbuilder": {
         "pelvis": _mid("LeftUpLeg", "RightUpLeg", turn="Hips"),
@@ -476,9 +457,20 @@ _FAMILIES: dict[str, dict[str, _Source]] = {
         "chest": _joint("Spine1"),
         "neck_base": _joint("Neck"),
         "skull_base": _joint("Head"),
-        "head_top": _joint(_EndBelow("Head")),
-        **_cgspeed_limbs("{s}Shoulder", "{s}Arm", "{s}ForeArm", "{s}Hand", "{s}FingerBase",
-                         "{s}UpLeg", "{s}Leg", "{s}Foot", "{s}ToeBase"),
+        "head_top": _joint(_TipBelow("Head")),
+        **_limbs(
+            "Left",
+            "Right",
+            clavicle="{s}Shoulder",
+            shoulder="{s}Arm",
+            elbow="{s}ForeArm",
+            wrist="{s}Hand",
+            hand_end=_TipBelow("{s}Hand"),
+            hip="{s}UpLeg",
+            knee="{s}Leg",
+            ankle="{s}Foot",
+            toe="{s}ToeBase",
+        ),
     },
     "cgspeed_3dsmax": {
         "pelvis": _mid("LeftHip", "RightHip", turn="Hips"),
@@ -486,9 +478,20 @@ _FAMILIES: dict[str, dict[str, _Source]] = {
         "chest": _joint("Chest2"),
         "neck_base": _joint("lowerneck"),
         "skull_base": _joint("Head"),
-        "head_top": _joint(_EndBelow("Head")),
-        **_cgspeed_limbs("{s}Collar", "{s}Shoulder", "{s}Elbow", "{s}Wrist", "{lc}hand",
-                         "{s}Hip", "{s}Knee", "{s}Ankle", "{s}Toe"),
+        "head_top": _joint(_TipBelow("Head")),
+        **_limbs(
+            "Left",
+            "Right",
+            clavicle="{s}Collar",
+            shoulder="{s}Shoulder",
+            elbow="{s}Elbow",
+            wrist="{s}Wrist",
+            hand_end=_TipBelow("{s}Wrist"),
+            hip="{s}Hip",
+            knee="{s}Knee",
+            ankle="{s}Ankle",
+            toe="{s}Toe",
+        ),
     },
     "hip_abdomen_43": {
         "pelvis": _mid("lThigh", "rThigh", turn="hip"),
@@ -497,7 +500,19 @@ _FAMILIES: dict[str, dict[str, _Source]] = {
         "neck_base": _joint("neck"),
         "skull_base": _joint("head"),
         "head_top": _mid("leftEye", "rightEye", turn="head"),
-        **_daz_limbs(),
+        **_limbs(
+            "l",
+            "r",
+            clavicle="{s}Collar",
+            shoulder="{s}Shldr",
+            elbow="{s}ForeArm",
+            wrist="{s}Hand",
+            hand_end=_TipBelow("{s}Mid1"),
+            hip="{s}Thigh",
+            knee="{s}Shin",
+            ankle="{s}Foot",
+            toe=_TipBelow("{s}Foot"),
+        ),
     },
 }
 
@@ -510,21 +525,18 @@ _METRES_PER_UNIT = {
 }
 
 
-def _resolve(skeleton: BvhSkeleton, ref: str | _EndBelow) -> int | None:
+def _resolve(skeleton: BvhSkeleton, ref: str | _TipBelow) -> int | None:
     """Joint index of a mapping entry, or None if this skeleton lacks it."""
-    if isinstance(ref, str):
-        return skeleton.names.index(ref) if ref in skeleton.names else None
-    if ref.joint not in skeleton.names:
+    name = ref if isinstance(ref, str) else ref.joint
+    if name not in skeleton.names:
         return None
-    top = skeleton.names.index(ref.joint)
-    inside = {top}
-    for j in range(top + 1, len(skeleton.names)):  # a subtree is contiguous in file order
-        if int(skeleton.parents[j]) not in inside:
-            return None
-        inside.add(j)
-        if skeleton.names[j].endswith(_END_SUFFIX) and not skeleton.channels[j]:
-            return j
-    return None
+    top = tip = skeleton.names.index(name)
+    if isinstance(ref, str):
+        return top
+    # A joint's first child comes right after it in file order; follow them to a leaf.
+    while tip + 1 < len(skeleton.names) and skeleton.parents[tip + 1] == tip:
+        tip += 1
+    return tip if tip != top else None
 
 
 def detect_family(skeleton: BvhSkeleton) -> str:
@@ -538,29 +550,35 @@ def detect_family(skeleton: BvhSkeleton) -> str:
     )
 
 
-def _landmark_indices(skeleton: BvhSkeleton, family: str) -> tuple[np.ndarray, np.ndarray]:
-    """(L, 2) joints averaged for each landmark's position, (L,) joint giving its rotation."""
+def _landmark_weights(skeleton: BvhSkeleton, family: str) -> tuple[np.ndarray, np.ndarray]:
+    """(L, J) weights averaging joints into landmark positions; (L,) joint giving rotations."""
     sources = _FAMILIES[family]
-    at = np.array([[_resolve(skeleton, r) for r in (*sources[n].at, *sources[n].at)[:2]]
-                   for n in LANDMARKS])
-    turn = np.array([_resolve(skeleton, sources[n].turn) for n in LANDMARKS])
-    return at, turn
+    weights = np.zeros((len(LANDMARKS), len(skeleton.names)))
+    for row, name in enumerate(LANDMARKS):
+        for ref in sources[name].at:
+            weights[row, _resolve(skeleton, ref)] += 1.0 / len(sources[name].at)
+    turn = np.array([_resolve(skeleton, sources[name].turn) for name in LANDMARKS])
+    return weights, turn
 
 
-def _added_lead_frames(values: np.ndarray) -> int:
-    """How many leading frames are an added pose (and a blend out of it), not capture.
+def _added_lead_frames(rotations: np.ndarray) -> int:
+    """How many leading frames are an added pose, or a blend out of one, rather than capture.
 
-    cgspeed's T-pose and the 43-joint files' zero pose show up as a first frame-to-frame
-    change far larger than the clip's typical one; a blend out of the added pose keeps
-    changing fast for a few frames. Both are counted; a clip that starts in motion is not.
+    Measured as the largest turn of any joint's world rotation from one frame to the next
+    (so Euler-angle wrap-arounds do not count). An added pose shows as a first turn far
+    beyond the clip's median one: 90-180 degrees for cgspeed's T-pose, over 20 for the
+    43-joint zero pose, against medians of 1-3. The 43-joint clips then blend out of the
+    zero pose over four frames that still turn 6-28 degrees (7 m/s at the hands), so frames
+    are dropped until the first ordinary turn. A clip that starts in motion (the 3dsMax
+    ones here) loses nothing.
     """
-    if values.shape[0] < 3:
+    cos = (np.einsum("tjab,tjab->tj", rotations[:-1], rotations[1:]) - 1.0) / 2.0
+    turn = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max(axis=1)
+    typical = float(np.median(turn))
+    if turn[0] <= max(20.0, 5.0 * typical):
         return 0
-    jumps = np.abs(np.diff(values[:, 3:], axis=0)).max(axis=1)  # rotations; skip the root
-    typical = float(np.median(jumps))
-    threshold = max(10.0, 6.0 * typical)  # degrees per frame
-    count = 0
-    while count < len(jumps) - 1 and jumps[count] > threshold:
+    count = 1
+    while count < len(turn) - 1 and turn[count] > max(4.0, 2.0 * typical):
         count += 1
     return count
 
@@ -576,12 +594,12 @@ def load_motion(path: str | Path, fps: float | None = None) -> Motion:
         family = detect_family(bvh.skeleton)
     except KeyError as err:
         raise BvhError(f"Cannot use BVH file {bvh.source}: {err.args[0]}.") from None
-    at, turn = _landmark_indices(bvh.skeleton, family)
+    if bvh.n_frames < 3:
+        raise BvhError(f"Cannot use BVH file {bvh.source}: it has fewer than three frames.")
+    weights, turn = _landmark_weights(bvh.skeleton, family)
     scale = _METRES_PER_UNIT[family]
-    first = _added_lead_frames(bvh.values)
-    if bvh.n_frames - first < 2:
-        raise BvhError(f"Cannot use BVH file {bvh.source}: it has fewer than two frames of motion.")
-    positions = bvh.positions[first:, at].mean(axis=2) * scale
+    first = _added_lead_frames(bvh.rotations)
+    positions = weights @ bvh.positions[first:] * scale
     rotations = bvh.rotations[first:, turn]
     source_fps = _frame_rate(bvh.frame_time)
     if fps is not None:
@@ -592,7 +610,7 @@ def load_motion(path: str | Path, fps: float | None = None) -> Motion:
         names=LANDMARKS,
         positions=positions,
         rotations=rotations,
-        rest_positions=bvh.rest_positions[at].mean(axis=1) * scale,
+        rest_positions=weights @ bvh.rest_positions * scale,
         fps=float(fps) if fps is not None else source_fps,
         family=family,
         source=bvh.source.name,
@@ -607,20 +625,23 @@ def _frame_rate(frame_time: float) -> float:
     return float(whole) if whole > 0 and abs(rate - whole) < 1e-4 * rate else rate
 
 
-def _resample(positions: np.ndarray, rotations: np.ndarray, source_fps: float,
-              fps: float) -> tuple[np.ndarray, np.ndarray]:
+def _resample(
+    positions: np.ndarray, rotations: np.ndarray, source_fps: float, fps: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Sample at t = k / fps over the clip's span: lerp positions, slerp rotations."""
     n_source = positions.shape[0]
     span = (n_source - 1) / source_fps
     times = np.arange(math.floor(span * fps + 1e-9) + 1) / fps
-    grid = times * source_fps
+    grid = np.minimum(times * source_fps, n_source - 1)  # in source frames
     lo = np.minimum(np.floor(grid).astype(np.int64), n_source - 2)
     frac = (grid - lo)[:, None, None]
     new_positions = positions[lo] * (1.0 - frac) + positions[lo + 1] * frac
     source_times = np.arange(n_source, dtype=np.float64)
     new_rotations = np.stack(
-        [Slerp(source_times, Rotation.from_matrix(rotations[:, k]))(grid).as_matrix()
-         for k in range(rotations.shape[1])],
+        [
+            Slerp(source_times, Rotation.from_matrix(rotations[:, k]))(grid).as_matrix()
+            for k in range(rotations.shape[1])
+        ],
         axis=1,
     )
     return new_positions, new_rotations

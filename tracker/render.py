@@ -95,7 +95,7 @@ def pixel_errors(rendered: np.ndarray, measured: np.ndarray, model: ErrorModel) 
     return np.where(has_r & has_m, np.minimum(d, t), np.where(has_r ^ has_m, t, 0.0))
 
 
-class OpenGLUnavailable(RuntimeError):
+class OpenGLUnavailable(RuntimeError):  # noqa: N818 - names the condition, as callers read it
     """No EGL/OpenGL context could be created, so the GL renderer cannot run."""
 
 
@@ -134,8 +134,9 @@ class DepthRenderer(ABC):
     def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
         """(N, B, 4, 4) skinning matrices -> (N, H, W) float32 depth z, metres, 0 = no body."""
 
+    @abstractmethod
     def close(self) -> None:
-        """Release what the renderer holds (GL context); the default holds nothing."""
+        """Release what the renderer holds (a GL context); later calls are errors."""
 
     def __enter__(self) -> Self:
         return self

@@ -10,11 +10,18 @@ per-hypothesis draw, pass and readback overheads. How a batch of up to `batch` i
    with the pinhole model into that hypothesis' tile of a depth atlas and clips to the tile with
    four gl_ClipDistance planes, so nothing bleeds into a neighbour. The target is depth only:
    the standard perspective depth is affine in screen space, so it is exactly the reference's
-   1/z interpolation; it is turned back into z where it is read.
-3. An error pass over the atlas writes the per-pixel error of `ErrorModel` against the observed
-   subject depth (one W x H texture shared by every tile) into an R32F texture.
-4. Mipmaps reduce it: tiles are padded to multiples of 2^L so level L averages whole-tile
-   blocks exactly; the CPU sums the few texels per tile at level L and scales by 4^L.
+   1/z interpolation; it is turned back into z where it is read. Back faces are culled (the
+   mesh is closed; culling saves ~25% of the draw); the reference does not cull, so the two can
+   differ only where the near plane cuts a mesh open.
+3. One error pass over the atlas: each fragment sums the `ErrorModel` error of a BLOCK x BLOCK
+   block of one tile (tiles are padded to whole blocks; padding adds nothing) against the
+   observed subject depth, one W x H texture shared by every tile.
+4. The block sums (22 x 18 per tile at 176 x 144) are read back and added per tile on the CPU.
+
+Fusing the reduction into the error pass beat a per-pixel error image reduced with
+glGenerateMipmap: on llvmpipe with the 3,000-triangle body at 176 x 144 the error pass plus
+mipmaps cost ~370 us per hypothesis, the fused pass ~85 us, and mip levels after the block sums
+saved nothing (reading the block sums costs ~1 us per hypothesis).
 """
 
 from __future__ import annotations
@@ -29,7 +36,7 @@ from tracker.render import Camera, DepthRenderer, ErrorModel, OpenGLUnavailable
 from tracker.skin import SkinnedMesh
 
 GL_VERSION = 330
-MAX_LEVEL = 6
+BLOCK = 8  # pixels per side summed by one error-pass fragment; 4 and 16 measured slower
 
 _DEPTH_VS = """
 #version 330
@@ -61,7 +68,7 @@ void main() {
     vec3 x = vec3(dot(r0, p), dot(r1, p), dot(r2, p));
     vec2 origin = vec2(h % tile_cols, h / tile_cols) * tile_size;
     // Window position origin + centre + focal * x.xy / z, in clip coordinates (times w = z).
-    vec2 xy = (2.0 * (origin + centre) / atlas_size - 1.0) * x.z + (2.0 * focal / atlas_size) * x.xy;
+    vec2 xy = (2.0 * (origin + centre) / atlas_size - 1.0) * x.z + 2.0 * focal / atlas_size * x.xy;
     vec2 lo = (2.0 * origin / atlas_size - 1.0) * x.z;
     vec2 hi = (2.0 * (origin + image_size) / atlas_size - 1.0) * x.z;
     gl_Position = vec4(xy, clip_z.x * x.z + clip_z.y, x.z);
@@ -87,13 +94,13 @@ void main() {
 
 _ERROR_FS = """
 #version 330
+// BLOCK (pixels per side summed by one fragment) and WINDOW (ErrorModel.window) are #defined.
 uniform sampler2D depth;     // the atlas' window depth, 1 = nothing drawn
 uniform sampler2D observed;  // W x H subject depth z, metres, 0 = not subject
 uniform ivec2 image_size;
 uniform ivec2 tile_size;
 uniform vec2 linear_z;       // z = linear_z.x / (linear_z.y - d): window depth d back to z
 uniform float truncation;
-uniform int window;
 
 out float error;
 
@@ -102,20 +109,15 @@ float rendered_z(ivec2 p) {
     return d < 1.0 ? linear_z.x / (linear_z.y - d) : 0.0;
 }
 
-void main() {
-    ivec2 p = ivec2(gl_FragCoord.xy);
-    ivec2 local = p % tile_size;
-    if (any(greaterThanEqual(local, image_size))) {
-        error = 0.0;  // tile padding
-        return;
-    }
-    ivec2 origin = p - local;
+// ErrorModel's per-pixel error at tile-local pixel `local` of the tile starting at `origin`.
+float pixel_error(ivec2 origin, ivec2 local) {
     float zm = texelFetch(observed, local, 0).r;
-    float zr = rendered_z(p);
+    float zr = rendered_z(origin + local);
     if (zr > 0.0 && zm > 0.0) {
         float d = abs(zr - zm);
-        for (int dy = -window; dy <= window; ++dy) {
-            for (int dx = -window; dx <= window; ++dx) {
+#if WINDOW > 0
+        for (int dy = -WINDOW; dy <= WINDOW; ++dy) {
+            for (int dx = -WINDOW; dx <= WINDOW; ++dx) {
                 ivec2 q = local + ivec2(dx, dy);
                 if (all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, image_size))) {
                     float zq = rendered_z(origin + q);
@@ -123,10 +125,24 @@ void main() {
                 }
             }
         }
-        error = min(d, truncation);
-    } else {
-        error = (zr > 0.0 || zm > 0.0) ? truncation : 0.0;
+#endif
+        return min(d, truncation);
     }
+    return (zr > 0.0 || zm > 0.0) ? truncation : 0.0;
+}
+
+void main() {
+    ivec2 block = ivec2(gl_FragCoord.xy) * BLOCK;  // tiles are whole blocks
+    ivec2 origin = block / tile_size * tile_size;
+    ivec2 first = block - origin;
+    ivec2 last = min(first + BLOCK, image_size);  // tile padding adds nothing
+    float sum = 0.0;
+    for (int y = first.y; y < last.y; ++y) {
+        for (int x = first.x; x < last.x; ++x) {
+            sum += pixel_error(origin, ivec2(x, y));
+        }
+    }
+    error = sum;
 }
 """
 
@@ -147,51 +163,45 @@ def create_context() -> moderngl.Context:
 
 @dataclass(frozen=True)
 class AtlasLayout:
-    """Where each hypothesis' tile lies in the atlas and which mip level sums the tiles."""
+    """Where each hypothesis' tile lies in the atlas, and the error pass' block size."""
 
     tile_w: int
     tile_h: int
     cols: int
     rows: int
-    level: int
+    block: int
 
     @classmethod
-    def for_camera(cls, camera: Camera, batch: int, max_size: int) -> AtlasLayout:
-        """Pad tiles to multiples of 2^level, trading padding pixels for fewer texels read.
-
-        Padding costs error-pass and mipmap work on every pixel; reading level L costs one
-        texel per 4^L pixels; so minimise padded area * (1 + 4^-L).
-        """
-
-        def padded(level: int) -> tuple[int, int]:
-            s = 1 << level
-            return -(-camera.width // s) * s, -(-camera.height // s) * s
-
-        def cost(level: int) -> float:
-            w, h = padded(level)
-            return w * h * (1.0 + 4.0**-level)
-
-        level = min(range(MAX_LEVEL + 1), key=cost) if batch > 1 else 0
-        tile_w, tile_h = padded(level)
-        cols = math.ceil(math.sqrt(batch))
-        rows = math.ceil(batch / cols)
+    def for_camera(cls, camera: Camera, tiles: int, max_size: int, block: int) -> AtlasLayout:
+        """Tiles padded to whole blocks, cols x rows of them, about square."""
+        tile_w = -(-camera.width // block) * block
+        tile_h = -(-camera.height // block) * block
+        cols = math.ceil(math.sqrt(tiles))
+        rows = math.ceil(tiles / cols)
         if cols * tile_w > max_size or rows * tile_h > max_size:
             raise ValueError(
-                f"a batch of {batch} tiles of {tile_w}x{tile_h} exceeds the GL texture size "
+                f"a batch of {tiles} tiles of {tile_w}x{tile_h} exceeds the GL texture size "
                 f"limit {max_size}; use a smaller batch"
             )
-        return cls(tile_w, tile_h, cols, rows, level)
+        return cls(tile_w, tile_h, cols, rows, block)
 
     @property
     def size(self) -> tuple[int, int]:
         return self.cols * self.tile_w, self.rows * self.tile_h
 
-    def tile_sums(self, reduced: np.ndarray, n: int) -> np.ndarray:
-        """Level-`level` texels (rows, cols) -> (n,) per-tile sums at full resolution."""
-        s = 1 << self.level
-        blocks = reduced.reshape(self.rows, self.tile_h // s, self.cols, self.tile_w // s)
-        sums = blocks.sum(axis=(1, 3), dtype=np.float64).reshape(-1)[:n]
-        return sums * float(s * s)
+    @property
+    def sums_size(self) -> tuple[int, int]:
+        return self.size[0] // self.block, self.size[1] // self.block
+
+    def used_rows(self, n: int) -> int:
+        """Block rows that hold the first n tiles: the error pass skips the rest."""
+        return math.ceil(n / self.cols) * self.tile_h // self.block
+
+    def tile_sums(self, block_sums: np.ndarray, n: int) -> np.ndarray:
+        """(rows, cols) block sums of the atlas -> (n,) float64 sums of the first n tiles."""
+        b = self.block
+        tiles = block_sums.reshape(self.rows, self.tile_h // b, self.cols, self.tile_w // b)
+        return tiles.sum(axis=(1, 3), dtype=np.float64).reshape(-1)[:n]
 
     def cut_tiles(self, atlas: np.ndarray, n: int, width: int, height: int) -> np.ndarray:
         """(atlas_h, atlas_w) image -> (n, height, width) images of the first n tiles."""
@@ -200,28 +210,46 @@ class AtlasLayout:
         return tiles[:n, :height, :width]
 
 
-class _Atlas:
-    """The GL targets for one layout: depth atlas, error image with its mip chain, readback."""
+def _linear_z(camera: Camera) -> tuple[float, float]:
+    """(A, B) with z = A / (B - d) for window depth d = (1/near - 1/z) / (1/near - 1/far)."""
+    k = 1.0 / camera.near - 1.0 / camera.far
+    return 1.0 / k, (1.0 / camera.near) / k
 
-    def __init__(self, ctx: moderngl.Context, layout: AtlasLayout) -> None:
+
+class _Atlas:
+    """The GL objects of one layout: depth atlas, block-sum target and its error program."""
+
+    def __init__(
+        self, ctx: moderngl.Context, camera: Camera, model: ErrorModel, layout: AtlasLayout
+    ) -> None:
         self.layout = layout
-        size = layout.size
-        self.depth = ctx.depth_texture(size)
+        self.depth = ctx.depth_texture(layout.size)
         self.depth.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.depth.compare_func = ""
         self.depth_fbo = ctx.framebuffer(depth_attachment=self.depth)
-        self.error = ctx.texture(size, 1, dtype="f4")
-        self.error_fbo = ctx.framebuffer(color_attachments=[self.error])
-        s = 1 << layout.level
-        self.reduced = np.empty((size[1] // s, size[0] // s), np.float32)
-
-    def release(self) -> None:
-        for obj in (self.depth_fbo, self.error_fbo, self.depth, self.error):
-            obj.release()
+        self.sums = ctx.texture(layout.sums_size, 1, dtype="f4")
+        self.sums_fbo = ctx.framebuffer(color_attachments=[self.sums])
+        defines = f"#version 330\n#define BLOCK {layout.block}\n#define WINDOW {model.window}\n"
+        prog = ctx.program(
+            vertex_shader=_FULLSCREEN_VS,
+            fragment_shader=_ERROR_FS.replace("#version 330\n", defines, 1),
+        )
+        prog["depth"] = 1
+        prog["observed"] = 2
+        prog["image_size"] = (camera.width, camera.height)
+        prog["tile_size"] = (layout.tile_w, layout.tile_h)
+        prog["linear_z"] = _linear_z(camera)
+        prog["truncation"] = model.truncation_m
+        self.fullscreen = ctx.vertex_array(prog, [])
+        w, h = layout.sums_size
+        self.readback = np.empty((h, w), np.float32)
 
 
 class GLDepthRenderer(DepthRenderer):
-    """DepthRenderer on moderngl/EGL; `batch` hypotheses per draw, one GL context each."""
+    """DepthRenderer on moderngl/EGL; `batch` hypotheses per draw, one GL context each.
+
+    Every call makes its own context current, so several renderers can live side by side.
+    """
 
     def __init__(self, camera: Camera, error_model: ErrorModel, batch: int = 256) -> None:
         super().__init__(camera, error_model)
@@ -229,85 +257,102 @@ class GLDepthRenderer(DepthRenderer):
             raise ValueError(f"batch must be >= 1, got {batch}")
         self.batch = batch
         self.ctx = create_context()
-        max_size = min(self.ctx.info["GL_MAX_TEXTURE_SIZE"], *self.ctx.info["GL_MAX_VIEWPORT_DIMS"])
-        self._atlas = _Atlas(self.ctx, AtlasLayout.for_camera(camera, batch, max_size))
+        try:
+            with self.ctx:
+                self._max_size = min(
+                    self.ctx.info["GL_MAX_TEXTURE_SIZE"], *self.ctx.info["GL_MAX_VIEWPORT_DIMS"]
+                )
+                self._atlas = self._make_atlas(batch, BLOCK)
+                self._depth_prog = self._make_depth_program()
+                self._observed = self.ctx.texture((camera.width, camera.height), 1, dtype="f4")
+                self._observed.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        except Exception:  # e.g. a batch too big for the GPU: give the context back
+            self.ctx.release()
+            raise
         self._single: _Atlas | None = None  # the naive baseline's one-tile target, made on use
-        self._depth_prog = self.ctx.program(vertex_shader=_DEPTH_VS, fragment_shader=_DEPTH_FS)
-        self._error_prog = self.ctx.program(vertex_shader=_FULLSCREEN_VS, fragment_shader=_ERROR_FS)
-        self._fullscreen = self.ctx.vertex_array(self._error_prog, [])
-        n, f = camera.near, camera.far
-        self._depth_prog["focal"] = (camera.fx, camera.fy)
-        self._depth_prog["centre"] = (camera.cx + 0.5, camera.cy + 0.5)
-        self._depth_prog["image_size"] = (camera.width, camera.height)
-        self._depth_prog["clip_z"] = ((f + n) / (f - n), -2.0 * f * n / (f - n))
-        self._depth_prog["bones"] = 0
-        self._error_prog["depth"] = 1
-        self._error_prog["observed"] = 2
-        self._error_prog["image_size"] = (camera.width, camera.height)
-        # Window depth d = (1/n - 1/z) / (1/n - 1/f)  =>  z = A / (B - d).
-        self._error_prog["linear_z"] = (1.0 / (1.0 / n - 1.0 / f), (1.0 / n) / (1.0 / n - 1.0 / f))
-        self._error_prog["truncation"] = error_model.truncation_m
-        self._error_prog["window"] = error_model.window
-        self._observed = self.ctx.texture((camera.width, camera.height), 1, dtype="f4")
-        self._observed.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self._bones: moderngl.Texture | None = None
-        self._mesh_objects: list = []
+        self._mesh_objects: list[moderngl.Buffer | moderngl.Texture | moderngl.VertexArray] = []
         self._vao: moderngl.VertexArray | None = None
+
+    def _make_depth_program(self) -> moderngl.Program:
+        cam = self.camera
+        n, f = cam.near, cam.far
+        prog = self.ctx.program(vertex_shader=_DEPTH_VS, fragment_shader=_DEPTH_FS)
+        prog["focal"] = (cam.fx, cam.fy)
+        prog["centre"] = (cam.cx + 0.5, cam.cy + 0.5)
+        prog["image_size"] = (cam.width, cam.height)
+        prog["clip_z"] = ((f + n) / (f - n), -2.0 * f * n / (f - n))
+        prog["bones"] = 0
+        return prog
+
+    def _make_atlas(self, tiles: int, block: int) -> _Atlas:
+        layout = AtlasLayout.for_camera(self.camera, tiles, self._max_size, block)
+        return _Atlas(self.ctx, self.camera, self.error_model, layout)
 
     def set_mesh(self, mesh: SkinnedMesh) -> None:
         super().set_mesh(mesh)
-        for obj in self._mesh_objects:
-            obj.release()
-        ctx = self.ctx
-        self._bones = ctx.texture((3 * self._n_bones, self.batch), 4, dtype="f4")
-        self._bones.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        buffers = [
-            (ctx.buffer(np.ascontiguousarray(mesh.rest_vertices, np.float32)), "3f", "in_position"),
-            (ctx.buffer(np.ascontiguousarray(mesh.bone_indices, np.int32)), "4i", "in_bones"),
-            (ctx.buffer(np.ascontiguousarray(mesh.bone_weights, np.float32)), "4f", "in_weights"),
-        ]
-        index = ctx.buffer(np.ascontiguousarray(mesh.faces, np.int32))
-        self._vao = ctx.vertex_array(
-            self._depth_prog, buffers, index_buffer=index, index_element_size=4
-        )
-        self._mesh_objects = [self._vao, index, self._bones] + [b for b, _, _ in buffers]
+        with self.ctx:
+            for obj in self._mesh_objects:
+                obj.release()
+            ctx = self.ctx
+            self._bones = ctx.texture((3 * self._n_bones, self.batch), 4, dtype="f4")
+            self._bones.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            vertices = ctx.buffer(np.ascontiguousarray(mesh.rest_vertices, np.float32))
+            bones = ctx.buffer(np.ascontiguousarray(mesh.bone_indices, np.int32))
+            weights = ctx.buffer(np.ascontiguousarray(mesh.bone_weights, np.float32))
+            index = ctx.buffer(np.ascontiguousarray(mesh.faces, np.int32))
+            self._vao = ctx.vertex_array(
+                self._depth_prog,
+                [
+                    (vertices, "3f", "in_position"),
+                    (bones, "4i", "in_bones"),
+                    (weights, "4f", "in_weights"),
+                ],
+                index_buffer=index,
+                index_element_size=4,
+            )
+            self._mesh_objects = [self._vao, index, vertices, bones, weights, self._bones]
 
     def set_observation(self, subject_depth: np.ndarray) -> None:
         super().set_observation(subject_depth)
-        self._observed.write(self.observation)
+        with self.ctx:
+            self._observed.write(self.observation)
 
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=True)
         out = np.empty(len(m), np.float64)
-        for start in range(0, len(m), self.batch):
-            chunk = m[start : start + self.batch]
-            out[start : start + len(chunk)] = self._score(self._atlas, chunk)
+        with self.ctx:
+            for start in range(0, len(m), self.batch):
+                chunk = m[start : start + self.batch]
+                out[start : start + len(chunk)] = self._score(self._atlas, chunk)
         return out
 
     def errors_naive(self, skin_matrices: np.ndarray) -> np.ndarray:
         """`errors` one hypothesis at a time (draw, error pass, full readback): the baseline."""
         m = self._checked(skin_matrices, need_observation=True)
-        if self._single is None:
-            self._single = _Atlas(self.ctx, AtlasLayout.for_camera(self.camera, 1, 1 << 30))
-        return np.array([self._score(self._single, m[i : i + 1])[0] for i in range(len(m))])
+        with self.ctx:
+            if self._single is None:
+                self._single = self._make_atlas(1, 1)
+            return np.array([self._score(self._single, m[i : i + 1])[0] for i in range(len(m))])
 
     def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=False)
         cam, layout = self.camera, self._atlas.layout
         out = np.empty((len(m), cam.height, cam.width), np.float32)
         w, h = layout.size
-        for start in range(0, len(m), self.batch):
-            chunk = m[start : start + self.batch]
-            self._draw(self._atlas, chunk)
-            d = np.frombuffer(self._atlas.depth.read(), np.float32).reshape(h, w)
-            d = layout.cut_tiles(d, len(chunk), cam.width, cam.height)
-            n, f = cam.near, cam.far
-            with np.errstate(divide="ignore"):
-                z = 1.0 / (1.0 / n - d * (1.0 / n - 1.0 / f))
-            out[start : start + len(chunk)] = np.where(d < 1.0, z, 0.0)
+        a, b = _linear_z(cam)
+        with self.ctx:
+            for start in range(0, len(m), self.batch):
+                chunk = m[start : start + self.batch]
+                self._draw(self._atlas, chunk)
+                d = np.frombuffer(self._atlas.depth.read(), np.float32).reshape(h, w)
+                d = layout.cut_tiles(d, len(chunk), cam.width, cam.height)
+                with np.errstate(divide="ignore"):
+                    out[start : start + len(chunk)] = np.where(d < 1.0, a / (b - d), 0.0)
         return out
 
     def close(self) -> None:
+        """Release the GL context and everything made in it."""
         self.ctx.release()
 
     def _draw(self, atlas: _Atlas, m: np.ndarray) -> None:
@@ -327,16 +372,14 @@ class GLDepthRenderer(DepthRenderer):
         self._vao.render(moderngl.TRIANGLES, instances=len(m))
 
     def _score(self, atlas: _Atlas, m: np.ndarray) -> np.ndarray:
-        """Error sums of hypotheses m (n <= tiles): draw, error pass, mip-reduce, read."""
+        """Error sums of hypotheses m (n <= tiles): draw, error pass, read block sums."""
         self._draw(atlas, m)
         layout = atlas.layout
-        atlas.error_fbo.use()
+        atlas.sums_fbo.viewport = (0, 0, layout.sums_size[0], layout.used_rows(len(m)))
+        atlas.sums_fbo.use()
         self.ctx.enable_only(moderngl.NOTHING)
         atlas.depth.use(1)
         self._observed.use(2)
-        self._error_prog["tile_size"] = (layout.tile_w, layout.tile_h)
-        self._fullscreen.render(moderngl.TRIANGLES, vertices=3)
-        if layout.level:
-            atlas.error.build_mipmaps(0, layout.level)
-        atlas.error.read_into(atlas.reduced, level=layout.level)
-        return layout.tile_sums(atlas.reduced, len(m))
+        atlas.fullscreen.render(moderngl.TRIANGLES, vertices=3)
+        atlas.sums.read_into(atlas.readback)
+        return layout.tile_sums(atlas.readback, len(m))

@@ -1,0 +1,1 @@
+"""The web demo and visual debugger: a viser server around the tracker."""

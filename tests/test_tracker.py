@@ -1,0 +1,188 @@
+"""The model-based tracker: likelihood, prior, hill climbing, automatic start, track."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracker.body import JOINT_NAMES, LOWER, N_DOF, UPPER, BodyModel, dof_index
+from tracker.dynamics import log_prior, predict
+from tracker.likelihood import DepthLikelihood
+from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
+from tracker.recording import Intrinsics, load_recording, save_recording
+from tracker.render import Camera, ErrorModel, make_renderer
+from tracker.search import hill_climb
+from tracker.synth import Scene, SensorModel, plane_depths
+from tracker.track import track_recording
+
+REPO = Path(__file__).resolve().parents[1]
+SENSOR = SensorModel()
+FX, FY, CX, CY = SENSOR.intrinsics()
+INTR = Intrinsics(FX, FY, CX, CY, SENSOR.width, SENSOR.height)
+CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
+
+
+@pytest.fixture(scope="module")
+def model() -> BodyModel:
+    return BodyModel()
+
+
+@pytest.fixture(scope="module")
+def renderer(model: BodyModel):
+    r = make_renderer(CAMERA, ErrorModel(), "gl", batch=16)
+    r.set_mesh(model.display_mesh)
+    yield r
+    r.close()
+
+
+def pose(model: BodyModel) -> np.ndarray:
+    s = model.standing_state(position=(0.05, 0.1, 3.0), yaw=0.3)
+    s[dof_index("l_shoulder.rz")] = 0.4
+    s[dof_index("r_elbow.flex")] = 1.2
+    s[dof_index("l_hip.rx")] = -0.4
+    s[dof_index("l_knee.flex")] = 0.6
+    return s
+
+
+def test_search_recovers_a_known_pose_from_a_perturbed_start(model: BodyModel, renderer) -> None:
+    truth = pose(model)
+    observed = renderer.render_depth(model.skin_matrices(truth[None]))[0]
+    lik = DepthLikelihood(INTR, LikelihoodParams(), "gl", batch=64)
+    lik.set_mesh(model.tracking_mesh)
+    lik.set_frame(observed)
+    rng = np.random.default_rng(0)
+    start = truth.copy()
+    start[:3] += rng.normal(0, 0.04, 3)
+    start[3:] += rng.normal(0, 0.12, N_DOF - 3)
+    start = np.clip(start, LOWER, UPPER)
+    tried: list[np.ndarray] = []
+
+    def objective(states: np.ndarray) -> np.ndarray:
+        tried.append(states)
+        return lik.log_likelihood(model.skin_matrices(states))
+
+    s = SearchParams()
+    result = hill_climb(
+        objective, start, coarse_points=s.coarse_points, coarse_rot=0.3, coarse_trans=0.08,
+        fine_points=s.fine_points, fine_fraction=s.fine_fraction, max_passes=5, min_gain=0.5,
+        max_hypotheses=20000,
+    )
+    lik.close()
+    err = np.linalg.norm(model.joints(result.state[None])[0] - model.joints(truth[None])[0], axis=1)
+    start_err = np.linalg.norm(model.joints(start[None])[0] - model.joints(truth[None])[0], axis=1)
+    assert start_err.max() > 0.08  # the start really was off
+    assert err.max() < 0.03, np.round(err, 3)
+    # The objective never decreases across passes, and no hypothesis left the joint limits.
+    assert all(b >= a for a, b in zip(result.pass_scores, result.pass_scores[1:], strict=False))
+    every = np.concatenate(tried)
+    assert np.all(every >= LOWER - 1e-12) and np.all(every <= UPPER + 1e-12)
+
+
+def test_prior_prefers_constant_velocity(model: BodyModel) -> None:
+    dyn = DynamicsParams(velocity_damping=1.0)
+    prev = model.standing_state()
+    vel = np.zeros(N_DOF)
+    vel[0], vel[dof_index("l_knee.flex")] = 0.03, 0.1
+    steady = prev + vel
+    scores = log_prior(np.stack([steady, prev, prev + 2 * vel, prev - vel]), prev, vel, dyn)
+    assert scores[0] == pytest.approx(0.0)
+    assert np.all(scores[1:] < scores[0])
+    assert np.allclose(predict(prev, vel, dyn), steady)
+    # A full turn of yaw is no motion at all.
+    turned = steady.copy()
+    turned[3] += 2 * np.pi
+    assert log_prior(turned[None], prev, vel, dyn)[0] == pytest.approx(0.0)
+
+
+def test_likelihood_counts_both_kinds_of_mismatch(model: BodyModel, renderer) -> None:
+    truth = pose(model)
+    observed = renderer.render_depth(model.skin_matrices(truth[None]))[0]
+    lik = DepthLikelihood(INTR, LikelihoodParams(window=0), "gl", batch=16)
+    lik.set_mesh(model.tracking_mesh)
+    lik.set_frame(observed)
+    far = truth.copy()
+    far[0] += 5.0  # body entirely out of view: every subject pixel unexplained
+    shifted = truth.copy()
+    shifted[0] += 0.05
+    ll = lik.log_likelihood(model.skin_matrices(np.stack([truth, shifted, far])))
+    t, b = lik.params.truncation_m, lik.params.scale_m
+    assert ll[2] == pytest.approx(-t / b * np.count_nonzero(observed), rel=1e-4)
+    assert ll[0] > ll[1] > ll[2]
+    lik.close()
+
+
+def make_leaving_recording(path: Path, model: BodyModel, renderer) -> np.ndarray:
+    """A person standing, stepping out of view (frames 6-9), coming back; floor and wall."""
+    scene = Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5)
+    background = plane_depths(scene, CAMERA)
+    n = 16
+    states = np.repeat(model.standing_state(position=(0.0, 0.07, 3.0))[None], n, axis=0)
+    states[:, dof_index("l_shoulder.rz")] += 0.3 * np.sin(np.arange(n) / 3)
+    states[6:10, 0] = 4.0  # far off to the side: out of the image
+    body = renderer.render_depth(model.skin_matrices(states))
+    depth = np.where((body > 0) & (body < background), body, background)
+    rng = np.random.default_rng(3)
+    noisy = depth + rng.normal(0, 0.004, depth.shape) * (depth > 0)
+    gt = model.joints(states).astype(np.float32)
+    gt[6:10] = np.nan
+    save_recording(
+        path, depth=np.round(noisy * 1000).astype(np.uint16), intrinsics=SENSOR.intrinsics(),
+        timestamps=np.arange(n) / 25.0, meta={"sensor": "test", "fps": 25.0, "source": "test"},
+        gt_joints=gt, gt_joint_names=list(JOINT_NAMES),
+    )
+    return gt
+
+
+def fast_params() -> TrackerParams:
+    return TrackerParams(
+        init=InitParams(fit_body=False),
+        search=SearchParams(max_passes=2, max_hypotheses=1500),
+    )
+
+
+def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(tmp_path: Path, model, renderer) -> None:
+    path = tmp_path / "leaving.npz"
+    gt = make_leaving_recording(path, model, renderer)
+    result = track_recording(load_recording(path), fast_params())
+    assert np.isnan(result.joints[6:10]).all()
+    assert np.isfinite(result.joints[:6]).all() and np.isfinite(result.joints[10:]).all()
+    err = np.linalg.norm(result.joints - gt, axis=2)
+    assert np.nanmean(err[:6]) < 0.06
+    assert np.nanmean(err[11:]) < 0.06  # started again once the person came back
+    assert list(result.extras["status"][5:11]) == ["tracking"] + ["no_subject"] * 4 + ["started"]
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tracker", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+
+
+def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "cut.npz"
+    bad.write_bytes((REPO / "recordings" / "reach.npz").read_bytes()[:5000])
+    out = tmp_path / "result.npz"
+    p = run_cli("track", str(bad), "--out", str(out), "--quiet")
+    assert p.returncode == 2
+    assert len(p.stderr.strip().splitlines()) == 1 and "truncated" in p.stderr
+    assert not out.exists()
+    params = tmp_path / "p.json"
+    params.write_text('{"search": {"max_passes": 0}}')
+    p = run_cli("track", str(REPO / "recordings" / "reach.npz"), "--out", str(out), "--params", str(params))
+    assert p.returncode == 2 and "max_passes" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_cli_track_and_evaluate_a_short_recording(tmp_path: Path, model, renderer) -> None:
+    path = tmp_path / "leaving.npz"
+    make_leaving_recording(path, model, renderer)
+    params = tmp_path / "p.json"
+    params.write_text(fast_params().to_json())
+    out = tmp_path / "result.npz"
+    p = run_cli("track", str(path), "--out", str(out), "--params", str(params), "--quiet")
+    assert p.returncode == 0, p.stderr
+    p = run_cli("evaluate", str(out), str(path), "--json")
+    assert p.returncode == 0, p.stderr
+    metrics = json.loads(p.stdout)
+    assert metrics["frames"] == 12 and metrics["p_at_10cm"] > 0.9

@@ -1,0 +1,159 @@
+"""Command line: `python -m tracker {track,evaluate,generate,info,bench} ...`.
+
+Errors a user can cause end as one sentence on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
+
+
+def _cmd_generate(args: argparse.Namespace) -> None:
+    from tracker.synth import BUNDLED, generate
+
+    names = list(BUNDLED) if args.bundled or not args.name else args.name
+    unknown = [n for n in names if n not in BUNDLED]
+    if unknown:
+        raise UserError(f"unknown recording {unknown[0]!r}; choose from {', '.join(BUNDLED)}")
+    motion_dir = Path(args.motion_dir)
+    if not motion_dir.is_dir():
+        raise UserError(
+            f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips"
+        )
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        path = out_dir / f"{name}.npz"
+        meta = generate(BUNDLED[name], motion_dir, path, backend=args.backend)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) from {meta['clip']}")
+
+
+def _load_params(path: str | None):
+    from tracker.params import TrackerParams
+
+    if path is None:
+        return TrackerParams()
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise UserError(f"cannot read parameters {path}: {exc.strerror}") from None
+    try:
+        return TrackerParams.from_json(text)
+    except ValueError as exc:
+        raise UserError(f"{path}: {exc}") from None
+
+
+def _cmd_track(args: argparse.Namespace) -> None:
+    from tqdm import tqdm
+
+    from tracker.recording import load_recording
+    from tracker.results import save_result
+    from tracker.track import track_recording
+
+    params = _load_params(args.params)
+    rec = load_recording(args.recording)
+    with tqdm(total=len(rec), unit="frame", disable=args.quiet or None, file=sys.stderr) as bar:
+
+        def progress(result, seconds: float) -> None:
+            bar.set_postfix(status=result.status, hyp=result.n_hypotheses, refresh=False)
+            bar.update(1)
+
+        result = track_recording(rec, params, on_frame=progress)
+    save_result(args.out, result)
+    fps = len(result) / max(float(result.frame_seconds.sum()), 1e-9)
+    print(f"wrote {args.out}: {len(result)} frames at {fps:.2f} frames/s")
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> None:
+    from tracker.evaluate import run_evaluate
+
+    print(run_evaluate(args.result, args.recording, args.json))
+
+
+def _cmd_info(args: argparse.Namespace) -> None:
+    from tracker.recording import load_recording
+
+    for path in args.recordings:
+        rec = load_recording(path)
+        t, h, w = rec.depth.shape
+        valid = float((rec.depth > 0).mean())
+        gt = "with" if rec.gt_joints is not None else "without"
+        print(
+            f"{path}: {t} frames {w}x{h} at {rec.fps:.1f} fps, valid {valid:.2f}, {gt} ground truth"
+        )
+
+
+def _cmd_bench(args: argparse.Namespace) -> None:
+    if args.what == "render":
+        from tracker.bench_render import run_render_bench
+
+        result = run_render_bench(out_path=Path(args.out), seconds_per_case=args.seconds)
+        if args.json:
+            print(json.dumps(result, indent=2))
+
+
+class UserError(Exception):
+    """A problem with the user's input, reported as one sentence."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m tracker", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    gen = sub.add_parser("generate", help="render synthetic recordings with ground truth")
+    gen.add_argument("name", nargs="*", help="bundled recording names (default: all)")
+    gen.add_argument("--bundled", action="store_true", help="regenerate every bundled recording")
+    gen.add_argument("--out-dir", default=str(REPO / "recordings"))
+    gen.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
+    gen.add_argument("--backend", choices=("gl", "ref"), default="gl")
+    gen.set_defaults(func=_cmd_generate)
+
+    track = sub.add_parser("track", help="track a recording, write a result .npz")
+    track.add_argument("recording")
+    track.add_argument("--out", required=True, help="result file to write")
+    track.add_argument("--params", help="parameter JSON (any subset of the tree)")
+    track.add_argument("--quiet", action="store_true", help="no progress bar")
+    track.set_defaults(func=_cmd_track)
+
+    ev = sub.add_parser("evaluate", help="joint errors of a result against ground truth")
+    ev.add_argument("result")
+    ev.add_argument("recording")
+    ev.add_argument("--json", action="store_true", help="one JSON object instead of a table")
+    ev.set_defaults(func=_cmd_evaluate)
+
+    info = sub.add_parser("info", help="check recordings and print what they hold")
+    info.add_argument("recordings", nargs="+")
+    info.set_defaults(func=_cmd_info)
+
+    bench = sub.add_parser("bench", help="benchmarks that print and write JSON")
+    bench.add_argument("what", choices=("render",))
+    bench.add_argument("--out", default=str(REPO / "bench_results" / "render.json"))
+    bench.add_argument("--seconds", type=float, default=1.5, help="time per measured case")
+    bench.add_argument("--json", action="store_true", help="also print the JSON")
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from tracker.evaluate import EvaluationError
+    from tracker.recording import RecordingError
+    from tracker.render import OpenGLUnavailable
+    from tracker.results import ResultError
+
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except (UserError, RecordingError, ResultError, EvaluationError, OpenGLUnavailable) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

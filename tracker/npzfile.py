@@ -1,0 +1,84 @@
+"""Safe reading and atomic writing of .npz files (recordings and results share both).
+
+Reading never unpickles, and turns every way a file can be damaged into one sentence.
+Writing goes to a temporary name in the same folder and is renamed into place, so a crash, a
+full disk or Ctrl-C leaves either the old file or the complete new one, never a partial file.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import zipfile
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+NPZ_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip with members; an empty zip
+NPY_MAGIC = b"\x93NUMPY"
+
+
+def read_npz(
+    path: Path, where: str, error: type[Exception], keys: Iterable[str] | None, redo: str
+) -> dict[str, np.ndarray]:
+    """The arrays of `keys` (all when None) from `path`, read-only; `error(sentence)` otherwise.
+
+    `where` names the file in messages ("Recording 'x.npz'"); `redo` says how to get a good one.
+    """
+    if path.is_dir():
+        raise error(f"{where} is a folder, not a file; pass the .npz file itself.")
+    try:
+        with path.open("rb") as fh:
+            magic = fh.read(6)
+    except FileNotFoundError:
+        raise error(f"{where} does not exist; check the path.") from None
+    except OSError as exc:
+        raise error(f"{where} cannot be read ({exc.strerror}); check it.") from exc
+    if magic.startswith(NPY_MAGIC):
+        raise error(f"{where} is a single .npy array, not an .npz file; {redo}.")
+    if not magic.startswith(NPZ_MAGIC):
+        raise error(f"{where} is not an .npz (zip) file; {redo}.")
+    arrays: dict[str, Any] = {}
+    key = ""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            wanted = npz.files if keys is None else [k for k in keys if k in npz.files]
+            for key in wanted:
+                arrays[key] = npz[key]
+    except Exception as exc:  # the damaged bytes, not this code, decide what zipfile raises
+        if isinstance(exc, ValueError) and "allow_pickle" in str(exc):
+            raise error(
+                f"{where} stores '{key}' as a pickled object array, which is never loaded "
+                "because unpickling can run code; re-save it with plain numeric and string arrays."
+            ) from None
+        raise error(f"{where} is damaged or truncated ({type(exc).__name__}: {exc}); {redo}.") from exc
+    for value in arrays.values():
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+    return arrays
+
+
+def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], where: str,
+                     error: type[Exception], compression: int = zipfile.ZIP_DEFLATED) -> None:
+    """Write `arrays` as an .npz at `path` via a temporary file and a rename."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        with tmp.open("xb") as fh:
+            with zipfile.ZipFile(fh, "w", compression=compression, compresslevel=9) as zf:
+                for key, value in arrays.items():
+                    with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
+                        np.lib.format.write_array(member, value, allow_pickle=False)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise error(
+            f"{where}: {exc.strerror or exc}; check that the folder exists, is writable and "
+            "has free space."
+        ) from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

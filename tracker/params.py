@@ -1,0 +1,173 @@
+"""The tracker's one parameter tree: typed, documented, with ranges and units.
+
+The command line reads it from JSON, the web app builds its controls from the field metadata,
+and every result records it. Adding a parameter is one `param(...)` line in one group.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from tracker.preprocess import PreprocessParams
+
+
+def param(default: Any, lo: float | None = None, hi: float | None = None, unit: str = "",
+          help: str = "", choices: tuple[str, ...] | None = None) -> Any:
+    """A field with the metadata a GUI needs: range, unit, one line of help, or choices."""
+    meta = {"range": (lo, hi), "unit": unit, "help": help, "choices": choices}
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class LikelihoodParams:
+    """How the rendered body is compared with the measured depth."""
+
+    truncation_m: float = param(0.10, 0.02, 0.5, "m", "largest error one pixel can contribute")
+    scale_m: float = param(0.02, 0.005, 0.2, "m", "error per pixel worth one nat of log-likelihood")
+    window: int = param(1, 0, 3, "px", "neighbourhood radius a ray may hit instead (smoothing)")
+    downsample: int = param(1, 1, 4, "x", "compare on an image this many times smaller")
+
+
+@dataclass(frozen=True)
+class DynamicsParams:
+    """Constant velocity with Gaussian accelerations."""
+
+    accel_trans_m: float = param(0.04, 0.001, 0.5, "m/frame^2", "std of root acceleration")
+    accel_rot_rad: float = param(0.25, 0.01, 2.0, "rad/frame^2", "std of joint angle acceleration")
+    velocity_damping: float = param(0.7, 0.0, 1.0, "", "share of last velocity carried forward")
+
+
+@dataclass(frozen=True)
+class SearchParams:
+    """Hill climbing, root outward: a coarse grid per degree of freedom, then a finer one."""
+
+    coarse_points: int = param(6, 2, 16, "", "grid points of the coarse stage (besides 0)")
+    coarse_rot_rad: float = param(0.35, 0.02, 1.5, "rad", "half-width of the coarse angle grid")
+    coarse_trans_m: float = param(0.08, 0.005, 0.5, "m", "half-width of the coarse root grid")
+    fine_points: int = param(4, 0, 16, "", "grid points of the fine stage (besides 0)")
+    fine_fraction: float = param(0.25, 0.05, 0.9, "", "fine half-width as a share of coarse")
+    max_passes: int = param(3, 1, 10, "", "passes over the chain per frame")
+    min_gain: float = param(0.5, 0.0, 100.0, "nats", "stop when a pass gains less than this")
+    max_hypotheses: int = param(4000, 100, 100000, "", "per-frame budget of evaluated poses")
+    keep_best: int = param(48, 1, 512, "", "hypotheses kept in the result for display")
+
+
+@dataclass(frozen=True)
+class InitParams:
+    """Automatic start and recovery. Assumes a person standing roughly upright, facing the
+    camera within about 45 degrees, arms below the shoulders, in the first frames."""
+
+    fit_frames: int = param(3, 1, 20, "frames", "frames used to fit the body size at the start")
+    fit_body: bool = param(True, help="fit overall size and limb lengths at the start")
+    lost_error: float = param(0.045, 0.005, 0.1, "m", "mean pixel error that counts as lost")
+    lost_frames: int = param(4, 1, 50, "frames", "lost this many frames in a row: start again")
+    min_subject_px: int = param(150, 10, 5000, "px", "fewer subject pixels: nobody in view")
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Everything the tracker can be told."""
+
+    preprocess: PreprocessParams = field(default_factory=PreprocessParams)
+    likelihood: LikelihoodParams = field(default_factory=LikelihoodParams)
+    dynamics: DynamicsParams = field(default_factory=DynamicsParams)
+    search: SearchParams = field(default_factory=SearchParams)
+    init: InitParams = field(default_factory=InitParams)
+    renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
+    render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrackerParams:
+        """Parameters from a (possibly partial) dict; unknown names are an error, not ignored."""
+        return _build(cls, data, "")
+
+    @classmethod
+    def from_json(cls, text: str) -> TrackerParams:
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"parameters are not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        if not isinstance(data, dict):
+            raise ValueError("parameters must be a JSON object")
+        return cls.from_dict(data)
+
+    def replace_path(self, path: str, value: Any) -> TrackerParams:
+        """A copy with one value changed, named like "search.max_passes"."""
+        data = self.to_dict()
+        node = data
+        keys = path.split(".")
+        for key in keys[:-1]:
+            node = node[key]
+        if keys[-1] not in node:
+            raise KeyError(f"no parameter named {path!r}")
+        node[keys[-1]] = value
+        return TrackerParams.from_dict(data)
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"unknown parameter {prefix}{unknown[0]!r}; known: {', '.join(sorted(names))}")
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        hint, value = hints[f.name], data[f.name]
+        where = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, dict):
+                raise ValueError(f"parameter group {where} must be an object")
+            values[f.name] = _build(hint, value, where + ".")
+            continue
+        values[f.name] = _coerce(hint, value, where)
+        lo, hi = f.metadata.get("range", (None, None))
+        if isinstance(values[f.name], (int, float)) and not isinstance(values[f.name], bool):
+            if (lo is not None and values[f.name] < lo) or (hi is not None and values[f.name] > hi):
+                raise ValueError(f"parameter {where} = {value} is outside [{lo}, {hi}]")
+        choices = f.metadata.get("choices")
+        if choices and values[f.name] not in choices:
+            raise ValueError(f"parameter {where} must be one of {', '.join(choices)}, got {value!r}")
+    try:
+        return cls(**values)
+    except (TypeError, ValueError) as exc:
+        group = f" in {prefix.rstrip('.')}" if prefix else ""
+        raise ValueError(f"invalid parameters{group}: {exc}") from None
+
+
+def _coerce(hint: Any, value: Any, where: str) -> Any:
+    """JSON values to the field's type: ints stay ints, lists become tuples."""
+    origin = typing.get_origin(hint)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"parameter {where} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+            raise ValueError(f"parameter {where} must be a whole number, got {value!r}")
+        return int(value)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value:
+            raise ValueError(f"parameter {where} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"parameter {where} must be a string, got {value!r}")
+        return value
+    if origin is tuple or (isinstance(hint, types.GenericAlias) and origin is tuple):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"parameter {where} must be a list, got {value!r}")
+        return tuple(float(v) for v in value)
+    return value

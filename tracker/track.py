@@ -1,0 +1,54 @@
+"""Tracking a whole recording: the loop behind `python -m tracker track`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from tracker.body import N_DOF
+from tracker.params import TrackerParams
+from tracker.recording import Recording
+from tracker.results import TrackResult
+from tracker.tracker import FrameResult, Tracker
+
+
+def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
+    """Each frame's result and the wall-clock seconds it took, in order."""
+    tracker = Tracker(params)
+    try:
+        for frame in recording:
+            t = time.perf_counter()
+            result = tracker.step(frame)
+            yield result, time.perf_counter() - t
+    finally:
+        tracker.close()
+
+
+def track_recording(
+    recording: Recording,
+    params: TrackerParams,
+    on_frame: Callable[[FrameResult, float], None] | None = None,
+) -> TrackResult:
+    """Track every frame; a frame without an estimate gets NaN rows, never an exception."""
+    n = len(recording)
+    joints = np.full((n, 16, 3), np.nan, np.float32)
+    state = np.full((n, N_DOF), np.nan, np.float32)
+    loglik = np.full(n, np.nan, np.float32)
+    seconds = np.zeros(n)
+    hypotheses = np.zeros(n, np.int32)
+    status = np.empty(n, dtype="<U10")
+    for i, (r, dt) in enumerate(track_frames(recording, params)):
+        joints[i], state[i], loglik[i], seconds[i] = r.joints, r.state, r.log_likelihood, dt
+        hypotheses[i], status[i] = r.n_hypotheses, r.status
+        if on_frame is not None:
+            on_frame(r, dt)
+    return TrackResult(
+        joints=joints,
+        frame_seconds=seconds,
+        state=state,
+        log_likelihood=loglik,
+        params=params.to_json(),
+        extras={"hypotheses": hypotheses, "status": status},
+    )

@@ -1,0 +1,259 @@
+"""The model-based tracker: `Tracker(params).step(frame) -> FrameResult`.
+
+Per frame: preprocess, predict with the constant-velocity prior, hill-climb on
+log P(z | X) + log P(X, V | X_{t-1}, V_{t-1}), and keep what the debugger and the evaluator
+need in a FrameResult. The first frame with a person (and any frame after the fit has been
+lost for a while) goes through the automatic start instead of the prediction.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracker.body import JOINT_NAMES, N_DOF, BodyModel
+from tracker.dynamics import log_prior, predict, wrap_yaw
+from tracker.initialise import height_scale, root_candidates
+from tracker.likelihood import DepthLikelihood
+from tracker.params import TrackerParams
+from tracker.preprocess import Preprocessed, preprocess
+from tracker.recording import Frame
+from tracker.search import SearchResult, hill_climb
+from tracker.shape import BodyShape
+from tracker.skin import skin_vertices
+
+
+@dataclass
+class FrameResult:
+    """Everything the tracker did on one frame; what the app draws and the evaluator reads.
+
+    Poses are camera-frame, metres. `status` is "tracking", "started" (automatic start ran),
+    "lost" (estimate kept but the fit is poor) or "no_subject" (no estimate: NaN joints).
+    """
+
+    index: int
+    time: float
+    status: str
+    state: np.ndarray  # (D,), NaN without an estimate
+    joints: np.ndarray  # (16, 3)
+    vertices: np.ndarray | None  # (V, 3) tracking mesh, skinned
+    part_transforms: np.ndarray | None  # (B, 4, 4) world transforms, for skinned display
+    shape: BodyShape
+    log_likelihood: float
+    log_prior: float
+    mean_pixel_error: float  # metres per subject pixel
+    hypotheses: np.ndarray  # (K, D) best hypotheses tried, best first
+    hypothesis_scores: np.ndarray  # (K,) their objective values
+    n_hypotheses: int
+    pass_scores: list[float]
+    rendered: np.ndarray | None  # (H, W) best pose's depth, metres
+    residual: np.ndarray | None  # (H, W) see DepthLikelihood.residual
+    preprocessed: Preprocessed
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    joint_names: tuple[str, ...] = JOINT_NAMES
+
+    @property
+    def has_estimate(self) -> bool:
+        return bool(np.isfinite(self.state).all())
+
+
+class Tracker:
+    """Tracks one person through a sequence of frames; holds the pose, velocity and body."""
+
+    def __init__(self, params: TrackerParams | None = None, shape: BodyShape | None = None) -> None:
+        self.params = params or TrackerParams()
+        self.model = BodyModel(shape)
+        self._fit_shape = shape is None and self.params.init.fit_body
+        self.likelihood: DepthLikelihood | None = None
+        self.state: np.ndarray | None = None
+        self.velocity = np.zeros(N_DOF)
+        self.previous: Preprocessed | None = None
+        self.lost_count = 0
+
+    def set_params(self, params: TrackerParams) -> None:
+        """New settings for the coming frames; the renderer is rebuilt when its settings change."""
+        old = self.params
+        self.params = params
+        if self.likelihood is not None and (
+            old.likelihood != params.likelihood or old.renderer != params.renderer
+            or old.render_batch != params.render_batch
+        ):
+            self.likelihood.close()
+            self.likelihood = None
+
+    def reset(self) -> None:
+        """Forget the pose: the next frame with a person starts afresh (the body is kept)."""
+        self.state = None
+        self.velocity = np.zeros(N_DOF)
+        self.lost_count = 0
+
+    def close(self) -> None:
+        if self.likelihood is not None:
+            self.likelihood.close()
+            self.likelihood = None
+
+    # --- one frame ---------------------------------------------------------------------
+
+    def step(self, frame: Frame) -> FrameResult:
+        """Track one frame."""
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        pre = preprocess(frame, self.params.preprocess, previous=self.previous)
+        self.previous = pre
+        timings["preprocess"] = time.perf_counter() - t0
+        if int(pre.subject_mask.sum()) < self.params.init.min_subject_px:
+            self.reset()
+            return self._empty(frame, pre, timings)
+        lik = self._likelihood(frame)
+        lik.set_frame(pre.subject_depth)
+        status = "tracking"
+        t1 = time.perf_counter()
+        if self.state is None:
+            result, prior_fn = self._start(pre, lik), None
+            status = "started"
+        else:
+            prev, vel = self.state, self.velocity
+            dyn = self.params.dynamics
+
+            def prior_fn(states: np.ndarray) -> np.ndarray:
+                return log_prior(states, prev, vel, dyn)
+
+            result = self._climb(lik, predict(prev, vel, dyn), prior_fn)
+        timings["search"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        best = result.state
+        skin = self.model.skin_matrices(best[None])
+        err = float(lik.errors(skin)[0])
+        loglik = -err / self.params.likelihood.scale_m
+        lp = float(prior_fn(best[None])[0]) if prior_fn is not None else 0.0
+        mean_err = lik.mean_pixel_error(err)
+        if self.state is not None:
+            self.velocity = wrap_yaw(best - self.state)
+        self.state = best
+        if mean_err > self.params.init.lost_error:
+            self.lost_count += 1
+            status = "lost"
+            if self.lost_count >= self.params.init.lost_frames:
+                self.reset()
+        else:
+            self.lost_count = 0
+        rendered, residual = lik.residual(skin[0])
+        world = self.model.world_transforms(best[None])[0]
+        hyp, scores = result.best_tried(self.params.search.keep_best)
+        timings["finish"] = time.perf_counter() - t2
+        timings["total"] = time.perf_counter() - t0
+        return FrameResult(
+            index=frame.index,
+            time=frame.time,
+            status=status,
+            state=best.copy(),
+            joints=self.model.joints(best[None], world[None])[0],
+            vertices=skin_vertices(self.model.tracking_mesh, skin)[0].astype(np.float32),
+            part_transforms=world,
+            shape=self.model.shape,
+            log_likelihood=loglik,
+            log_prior=lp,
+            mean_pixel_error=mean_err,
+            hypotheses=hyp,
+            hypothesis_scores=scores,
+            n_hypotheses=result.hypotheses,
+            pass_scores=result.pass_scores,
+            rendered=rendered,
+            residual=residual,
+            preprocessed=pre,
+            timings=timings,
+        )
+
+    # --- parts ------------------------------------------------------------------------
+
+    def _likelihood(self, frame: Frame) -> DepthLikelihood:
+        intr = frame.intrinsics
+        if self.likelihood is not None and (
+            self.likelihood.camera.width * self.params.likelihood.downsample != intr.width
+            or self.likelihood.camera.height * self.params.likelihood.downsample != intr.height
+        ):
+            self.close()
+        if self.likelihood is None:
+            self.likelihood = DepthLikelihood(
+                intr, self.params.likelihood, self.params.renderer, self.params.render_batch
+            )
+            self.likelihood.set_mesh(self.model.tracking_mesh)
+        return self.likelihood
+
+    def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn=None, passes: int | None = None,
+               scale: float = 1.0) -> SearchResult:
+        s = self.params.search
+        model = self.model
+
+        def objective(states: np.ndarray) -> np.ndarray:
+            score = lik.log_likelihood(model.skin_matrices(states))
+            return score + prior_fn(states) if prior_fn is not None else score
+
+        return hill_climb(
+            objective,
+            start,
+            coarse_points=s.coarse_points,
+            coarse_rot=s.coarse_rot_rad * scale,
+            coarse_trans=s.coarse_trans_m * scale,
+            fine_points=s.fine_points,
+            fine_fraction=s.fine_fraction,
+            max_passes=passes or s.max_passes,
+            min_gain=s.min_gain,
+            max_hypotheses=s.max_hypotheses * (4 if passes else 1),
+        )
+
+    def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
+        """Automatic start: size from the measured height, root from the points, then climb
+        from a few headings and, the first time, fit overall scale and limb lengths."""
+        if self._fit_shape:
+            self._set_shape(BodyShape.for_height(height_scale(pre) * BodyShape().height), lik)
+        best: SearchResult | None = None
+        for start in root_candidates(pre, self.model, (-30.0, 0.0, 30.0)):
+            r = self._climb(lik, start, passes=3, scale=1.5)
+            if best is None or r.score > best.score:
+                best = r
+        assert best is not None
+        if self._fit_shape:
+            self._fit_shape = False
+            best = self._fit_body(pre, lik, best)
+        return best
+
+    def _fit_body(self, pre: Preprocessed, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
+        """Try nearby overall scales, then arm and leg lengths; keep whatever fits best."""
+        base = self.model.shape
+        trials: list[tuple[str, float]] = [("scale", f) for f in (0.95, 1.05)]
+        trials += [("arms", f) for f in (0.92, 1.08)] + [("legs", f) for f in (0.94, 1.06)]
+        for kind, factor in trials:
+            if kind == "scale":
+                shape = base.scaled(factor)
+            elif kind == "arms":
+                shape = base.with_limbs(arm_factor=factor)
+            else:
+                shape = base.with_limbs(leg_factor=factor)
+            previous_model = self.model
+            self._set_shape(shape, lik)
+            r = self._climb(lik, best.state, passes=2, scale=0.5)
+            if r.score > best.score:
+                best, base = r, shape
+            else:
+                self.model = previous_model
+                lik.set_mesh(self.model.tracking_mesh)
+        return best
+
+    def _set_shape(self, shape: BodyShape, lik: DepthLikelihood) -> None:
+        self.model = BodyModel(shape)
+        lik.set_mesh(self.model.tracking_mesh)
+
+    def _empty(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> FrameResult:
+        timings["total"] = sum(timings.values())
+        nan = np.full(N_DOF, np.nan)
+        return FrameResult(
+            index=frame.index, time=frame.time, status="no_subject", state=nan,
+            joints=np.full((16, 3), np.nan), vertices=None, part_transforms=None,
+            shape=self.model.shape, log_likelihood=float("nan"), log_prior=float("nan"),
+            mean_pixel_error=float("nan"), hypotheses=np.zeros((0, N_DOF)),
+            hypothesis_scores=np.zeros(0), n_hypotheses=0, pass_scores=[], rendered=None,
+            residual=None, preprocessed=pre, timings=timings,
+        )
