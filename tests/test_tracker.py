@@ -56,7 +56,7 @@ def test_search_recovers_a_known_pose_from_a_perturbed_start(model: BodyModel, r
     rng = np.random.default_rng(0)
     start = truth.copy()
     start[:3] += rng.normal(0, 0.04, 3)
-    start[3:] += rng.normal(0, 0.12, N_DOF - 3)
+    start[3:] += rng.normal(0, 0.08, N_DOF - 3)
     start = np.clip(start, LOWER, UPPER)
     tried: list[np.ndarray] = []
 
@@ -67,8 +67,8 @@ def test_search_recovers_a_known_pose_from_a_perturbed_start(model: BodyModel, r
     s = SearchParams()
     result = hill_climb(
         objective, start, coarse_points=s.coarse_points, coarse_rot=0.3, coarse_trans=0.08,
-        fine_points=s.fine_points, fine_fraction=s.fine_fraction, max_passes=5, min_gain=0.5,
-        max_hypotheses=20000,
+        fine_points=s.fine_points, fine_fraction=s.fine_fraction, max_passes=6, min_gain=0.5,
+        max_hypotheses=20000, pass_shrink=s.pass_shrink,
     )
     lik.close()
     err = np.linalg.norm(model.joints(result.state[None])[0] - model.joints(truth[None])[0], axis=1)

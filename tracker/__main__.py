@@ -90,12 +90,21 @@ def _cmd_info(args: argparse.Namespace) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
+    out_dir = Path(args.out_dir)
     if args.what == "render":
         from tracker.bench_render import run_render_bench
 
-        result = run_render_bench(out_path=Path(args.out), seconds_per_case=args.seconds)
-        if args.json:
-            print(json.dumps(result, indent=2))
+        result = run_render_bench(out_path=out_dir / "render.json", seconds_per_case=args.seconds)
+    else:
+        from tracker.bench_track import run_track_bench
+
+        motion_dir = Path(args.motion_dir)
+        if not motion_dir.is_dir():
+            raise UserError(f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips")
+        result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
+                                 seconds=args.clip_seconds, clips=args.clip)
+    if args.json:
+        print(json.dumps(result, indent=2))
 
 
 class UserError(Exception):
@@ -132,9 +141,13 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_cmd_info)
 
     bench = sub.add_parser("bench", help="benchmarks that print and write JSON")
-    bench.add_argument("what", choices=("render",))
-    bench.add_argument("--out", default=str(REPO / "bench_results" / "render.json"))
-    bench.add_argument("--seconds", type=float, default=1.5, help="time per measured case")
+    bench.add_argument("what", choices=("render", "track"))
+    bench.add_argument("--out-dir", default=str(REPO / "bench_results"))
+    bench.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
+    bench.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
+    bench.add_argument("--clip", action="append", help="track: only this clip (file stem); repeatable")
+    bench.add_argument("--params", help="track: parameter JSON")
+    bench.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
     bench.add_argument("--json", action="store_true", help="also print the JSON")
     bench.set_defaults(func=_cmd_bench)
     return parser

@@ -29,7 +29,7 @@ class LikelihoodParams:
 
     truncation_m: float = param(0.10, 0.02, 0.5, "m", "largest error one pixel can contribute")
     scale_m: float = param(0.02, 0.005, 0.2, "m", "error per pixel worth one nat of log-likelihood")
-    window: int = param(1, 0, 3, "px", "neighbourhood radius a ray may hit instead (smoothing)")
+    window: int = param(0, 0, 3, "px", "neighbourhood radius a ray may hit instead (smoothing)")
     downsample: int = param(1, 1, 4, "x", "compare on an image this many times smaller")
 
 
@@ -52,6 +52,8 @@ class SearchParams:
     fine_points: int = param(4, 0, 16, "", "grid points of the fine stage (besides 0)")
     fine_fraction: float = param(0.25, 0.05, 0.9, "", "fine half-width as a share of coarse")
     max_passes: int = param(3, 1, 10, "", "passes over the chain per frame")
+    pass_shrink: float = param(0.7, 0.2, 1.0, "", "grid width of each pass relative to the last")
+    limb_poses: bool = param(True, help="try canonical arm and leg poses before climbing")
     min_gain: float = param(0.5, 0.0, 100.0, "nats", "stop when a pass gains less than this")
     max_hypotheses: int = param(4000, 100, 100000, "", "per-frame budget of evaluated poses")
     keep_best: int = param(48, 1, 512, "", "hypotheses kept in the result for display")
@@ -64,7 +66,7 @@ class InitParams:
 
     fit_frames: int = param(3, 1, 20, "frames", "frames used to fit the body size at the start")
     fit_body: bool = param(True, help="fit overall size and limb lengths at the start")
-    lost_error: float = param(0.045, 0.005, 0.1, "m", "mean pixel error that counts as lost")
+    lost_fraction: float = param(0.4, 0.05, 1.0, "", "share of pixels unexplained that counts as lost")
     lost_frames: int = param(4, 1, 50, "frames", "lost this many frames in a row: start again")
     min_subject_px: int = param(150, 10, 5000, "px", "fewer subject pixels: nobody in view")
 

@@ -198,9 +198,9 @@ class AtlasLayout:
         return math.ceil(n / self.cols) * self.tile_h // self.block
 
     def tile_sums(self, block_sums: np.ndarray, n: int) -> np.ndarray:
-        """(rows, cols) block sums of the atlas -> (n,) float64 sums of the first n tiles."""
+        """Block sums of the atlas' first tile rows -> (n,) float64 sums of the first n tiles."""
         b = self.block
-        tiles = block_sums.reshape(self.rows, self.tile_h // b, self.cols, self.tile_w // b)
+        tiles = block_sums.reshape(-1, self.tile_h // b, self.cols, self.tile_w // b)
         return tiles.sum(axis=(1, 3), dtype=np.float64).reshape(-1)[:n]
 
     def cut_tiles(self, atlas: np.ndarray, n: int, width: int, height: int) -> np.ndarray:
@@ -366,7 +366,8 @@ class GLDepthRenderer(DepthRenderer):
         prog["tile_cols"] = layout.cols
         prog["atlas_size"] = layout.size
         atlas.depth_fbo.use()
-        atlas.depth_fbo.clear(depth=1.0)
+        used_h = math.ceil(len(m) / layout.cols) * layout.tile_h
+        atlas.depth_fbo.clear(depth=1.0, viewport=(0, 0, layout.size[0], used_h))
         self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.front_face = "cw"  # outward CCW faces look clockwise with y down
         self._vao.render(moderngl.TRIANGLES, instances=len(m))
@@ -375,11 +376,14 @@ class GLDepthRenderer(DepthRenderer):
         """Error sums of hypotheses m (n <= tiles): draw, error pass, read block sums."""
         self._draw(atlas, m)
         layout = atlas.layout
-        atlas.sums_fbo.viewport = (0, 0, layout.sums_size[0], layout.used_rows(len(m)))
+        used = (0, 0, layout.sums_size[0], layout.used_rows(len(m)))
+        atlas.sums_fbo.viewport = used
         atlas.sums_fbo.use()
         self.ctx.enable_only(moderngl.NOTHING)
         atlas.depth.use(1)
         self._observed.use(2)
         atlas.fullscreen.render(moderngl.TRIANGLES, vertices=3)
-        atlas.sums.read_into(atlas.readback)
-        return layout.tile_sums(atlas.readback, len(m))
+        # Read back only the block rows in use: a small batch costs a small readback.
+        part = atlas.readback[: used[3]]
+        atlas.sums_fbo.read_into(part, viewport=used, components=1, dtype="f4")
+        return layout.tile_sums(part, len(m))

@@ -44,6 +44,7 @@ class FrameResult:
     log_likelihood: float
     log_prior: float
     mean_pixel_error: float  # metres per subject pixel
+    unexplained: float  # share of body-or-subject pixels off by the truncation or more
     hypotheses: np.ndarray  # (K, D) best hypotheses tried, best first
     hypothesis_scores: np.ndarray  # (K,) their objective values
     n_hypotheses: int
@@ -57,6 +58,14 @@ class FrameResult:
     @property
     def has_estimate(self) -> bool:
         return bool(np.isfinite(self.state).all())
+
+
+def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
+    """Share of the pixels where body or subject is that the pose does not explain (off by the
+    truncation or more). Sensor noise alone keeps it low even far away, unlike a mean error."""
+    present = np.isfinite(residual)
+    bad = present & (np.abs(np.nan_to_num(residual)) >= truncation * 0.999)
+    return float(bad.sum() / max(int(present.sum()), 1))
 
 
 class Tracker:
@@ -129,17 +138,18 @@ class Tracker:
         loglik = -err / self.params.likelihood.scale_m
         lp = float(prior_fn(best[None])[0]) if prior_fn is not None else 0.0
         mean_err = lik.mean_pixel_error(err)
+        rendered, residual = lik.residual(skin[0])
+        unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
         if self.state is not None:
             self.velocity = wrap_yaw(best - self.state)
         self.state = best
-        if mean_err > self.params.init.lost_error:
+        if unexplained > self.params.init.lost_fraction:
             self.lost_count += 1
             status = "lost"
             if self.lost_count >= self.params.init.lost_frames:
                 self.reset()
         else:
             self.lost_count = 0
-        rendered, residual = lik.residual(skin[0])
         world = self.model.world_transforms(best[None])[0]
         hyp, scores = result.best_tried(self.params.search.keep_best)
         timings["finish"] = time.perf_counter() - t2
@@ -156,6 +166,7 @@ class Tracker:
             log_likelihood=loglik,
             log_prior=lp,
             mean_pixel_error=mean_err,
+            unexplained=unexplained,
             hypotheses=hyp,
             hypothesis_scores=scores,
             n_hypotheses=result.hypotheses,
@@ -202,6 +213,8 @@ class Tracker:
             max_passes=passes or s.max_passes,
             min_gain=s.min_gain,
             max_hypotheses=s.max_hypotheses * (4 if passes else 1),
+            pass_shrink=s.pass_shrink,
+            limb_poses=s.limb_poses,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
@@ -253,7 +266,7 @@ class Tracker:
             index=frame.index, time=frame.time, status="no_subject", state=nan,
             joints=np.full((16, 3), np.nan), vertices=None, part_transforms=None,
             shape=self.model.shape, log_likelihood=float("nan"), log_prior=float("nan"),
-            mean_pixel_error=float("nan"), hypotheses=np.zeros((0, N_DOF)),
+            mean_pixel_error=float("nan"), unexplained=float("nan"), hypotheses=np.zeros((0, N_DOF)),
             hypothesis_scores=np.zeros(0), n_hypotheses=0, pass_scores=[], rendered=None,
             residual=None, preprocessed=pre, timings=timings,
         )
