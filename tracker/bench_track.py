@@ -13,13 +13,15 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+import numpy as np
+
 from tracker.bvh import load_motion
 from tracker.evaluate import evaluate
 from tracker.params import TrackerParams
 from tracker.recording import load_recording
 from tracker.shape import BodyShape
 from tracker.synth import ClipSpec, Scene, generate
-from tracker.track import track_recording
+from tracker.track import STAGES, track_recording
 
 
 def bench_shape() -> BodyShape:
@@ -42,8 +44,8 @@ def clip_specs(motion_dir: Path, seconds: float) -> list[ClipSpec]:
         duration = load_motion(path, fps=25.0).duration
         start = min(0.5, max(duration - seconds, 0.0))
         length = min(seconds, duration - start - 0.04)
-        scene = Scene(subject_distance_m=3.3, camera_height_m=1.0, camera_tilt_deg=0.0,
-                      wall_distance_m=4.7, subject_shape=bench_shape())
+        scene = Scene(subject_distance_m=3.6, camera_height_m=1.0, camera_tilt_deg=0.0,
+                      wall_distance_m=4.8, max_travel_m=1.4, subject_shape=bench_shape())
         specs.append(ClipSpec(path.name, start_s=start, duration_s=length, scene=scene, seed=100 + i,
                               amplitude=False))
     return specs
@@ -79,6 +81,7 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
             "mean_error_mm": m["mean_error_mm"],
             "fps": m["fps"],
             "hypotheses_per_frame": float(result.extras["hypotheses"].mean()),
+            "median_stage_ms": {k: 1000 * float(np.median(result.extras[f"seconds_{k}"])) for k in STAGES},
             "wall_seconds": wall,
             "per_joint_mm": {k: v["mean_error_mm"] for k, v in m["per_joint"].items()},
         })

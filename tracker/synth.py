@@ -68,6 +68,7 @@ class Scene:
     subject_distance_m: float = 2.8  # mean pelvis distance along the floor
     wall_distance_m: float = 4.6  # back wall, from the camera along the floor
     heading_deg: float = 0.0  # extra turn of the clip about the vertical; 0 faces the camera
+    max_travel_m: float = 1.5  # a longer pelvis path is shortened (the feet slide) to stay in view
     subject_shape: BodyShape = field(default_factory=BodyShape)
 
     def world_to_camera(self) -> tuple[np.ndarray, np.ndarray]:
@@ -164,12 +165,19 @@ def _smooth_side_gradient(pts: np.ndarray, axis: int) -> np.ndarray:
 
 def place_motion(names: tuple[str, ...], positions: np.ndarray, scene: Scene) -> np.ndarray:
     """Clip landmarks (T x L x 3, Y up) -> camera frame, turned to face the camera on average
-    (plus `scene.heading_deg`), pelvis path centred `scene.subject_distance_m` away."""
+    (plus `scene.heading_deg`), pelvis path centred `scene.subject_distance_m` away and no
+    longer than `scene.max_travel_m` along either floor axis."""
     rot, centre = scene.world_to_camera()
     a = math.radians(180.0 + scene.heading_deg) - _mean_facing(names, positions)
     turn = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
     world = positions @ turn.T
-    mean = world[:, 0].mean(axis=0)
+    pelvis = world[:, names.index("pelvis")]
+    offset = pelvis - pelvis.mean(axis=0)
+    offset[:, 1] = 0.0
+    travel = float(np.ptp(offset[:, [0, 2]], axis=0).max())
+    if travel > scene.max_travel_m:
+        world = world - (1 - scene.max_travel_m / travel) * offset[:, None, :]
+    mean = world[:, names.index("pelvis")].mean(axis=0)
     world = world + np.array([-mean[0], 0.0, scene.subject_distance_m - mean[2]])
     return (world - centre) @ rot.T
 

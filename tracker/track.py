@@ -13,6 +13,8 @@ from tracker.recording import Recording
 from tracker.results import TrackResult
 from tracker.tracker import FrameResult, Tracker
 
+STAGES = ("preprocess", "search", "finish")  # FrameResult.timings keys kept per frame
+
 
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
     """Each frame's result and the wall-clock seconds it took, in order."""
@@ -39,9 +41,12 @@ def track_recording(
     seconds = np.zeros(n)
     hypotheses = np.zeros(n, np.int32)
     status = np.empty(n, dtype="<U10")
+    stages = {k: np.zeros(n) for k in STAGES}
     for i, (r, dt) in enumerate(track_frames(recording, params)):
         joints[i], state[i], loglik[i], seconds[i] = r.joints, r.state, r.log_likelihood, dt
         hypotheses[i], status[i] = r.n_hypotheses, r.status
+        for k in STAGES:
+            stages[k][i] = r.timings.get(k, 0.0)
         if on_frame is not None:
             on_frame(r, dt)
     return TrackResult(
@@ -50,5 +55,6 @@ def track_recording(
         state=state,
         log_likelihood=loglik,
         params=params.to_json(),
-        extras={"hypotheses": hypotheses, "status": status},
+        extras={"hypotheses": hypotheses, "status": status,
+                **{f"seconds_{k}": v for k, v in stages.items()}},
     )

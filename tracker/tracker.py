@@ -20,7 +20,7 @@ from tracker.likelihood import DepthLikelihood
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, preprocess
 from tracker.recording import Frame
-from tracker.search import SearchResult, hill_climb
+from tracker.search import Objective, SearchResult, hill_climb
 from tracker.shape import BodyShape
 from tracker.skin import skin_vertices
 
@@ -193,8 +193,10 @@ class Tracker:
             self.likelihood.set_mesh(self.model.tracking_mesh)
         return self.likelihood
 
-    def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn=None, passes: int | None = None,
-               scale: float = 1.0) -> SearchResult:
+    def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None = None,
+               passes: int | None = None, scale: float = 1.0) -> SearchResult:
+        """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
+        number of passes, wider grids (`scale`) and a larger budget."""
         s = self.params.search
         model = self.model
 
@@ -222,12 +224,9 @@ class Tracker:
         from a few headings and, the first time, fit overall scale and limb lengths."""
         if self._fit_shape:
             self._set_shape(BodyShape.for_height(height_scale(pre) * BodyShape().height), lik)
-        best: SearchResult | None = None
-        for start in root_candidates(pre, self.model, (-30.0, 0.0, 30.0)):
-            r = self._climb(lik, start, passes=3, scale=1.5)
-            if best is None or r.score > best.score:
-                best = r
-        assert best is not None
+        climbs = [self._climb(lik, start, passes=3, scale=1.5)
+                  for start in root_candidates(pre, self.model, (-30.0, 0.0, 30.0))]
+        best = max(climbs, key=lambda r: r.score)
         if self._fit_shape:
             self._fit_shape = False
             best = self._fit_body(pre, lik, best)

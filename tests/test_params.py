@@ -1,0 +1,47 @@
+"""The parameter tree: JSON round trip, partial files, and one clear error per mistake."""
+
+import dataclasses
+
+import pytest
+
+from tracker.params import TrackerParams
+
+
+def test_round_trip_and_partial_json() -> None:
+    p = TrackerParams()
+    assert TrackerParams.from_json(p.to_json()) == p
+    q = TrackerParams.from_json('{"search": {"max_passes": 5}, "likelihood": {"window": 2}}')
+    assert q.search.max_passes == 5 and q.likelihood.window == 2
+    assert q.dynamics == p.dynamics  # untouched groups keep their defaults
+    assert p.replace_path("dynamics.velocity_damping", 0.5).dynamics.velocity_damping == 0.5
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("{", "not valid JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"serch": {}}', "unknown parameter 'serch'"),
+        ('{"search": {"max_passes": 0}}', "search.max_passes = 0 is outside [1, 10]"),
+        ('{"search": {"max_passes": 2.5}}', "whole number"),
+        ('{"init": {"fit_body": 1}}', "true or false"),
+        ('{"renderer": "vulkan"}', "must be one of gl, ref"),
+        ('{"search": 3}', "group search must be an object"),
+    ],
+)
+def test_mistakes_are_named(text: str, words: str) -> None:
+    with pytest.raises(ValueError, match=words.replace("[", r"\[").replace("]", r"\]")):
+        TrackerParams.from_json(text)
+
+
+def test_every_numeric_parameter_has_a_range_and_help() -> None:
+    for group in (TrackerParams, *(type(getattr(TrackerParams(), n)) for n in
+                                   ("likelihood", "dynamics", "search", "init"))):
+        for f in dataclasses.fields(group):
+            if f.name in {"preprocess", "likelihood", "dynamics", "search", "init"}:
+                continue
+            meta = f.metadata
+            assert meta.get("help"), f"{group.__name__}.{f.name} lacks help"
+            if f.type in ("int", "float"):
+                lo, hi = meta["range"]
+                assert lo is not None and hi is not None and lo <= getattr(group(), f.name) <= hi
