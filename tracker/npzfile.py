@@ -82,3 +82,24 @@ def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], where: str,
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def describe(value: Any) -> str:
+    """"float64 (3, 4)" for an array, the type name otherwise: for error messages."""
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} {value.shape}"
+    return type(value).__name__
+
+
+def mismatch(value: Any, dtype: type[np.generic], ndim: int, shape_text: str) -> str | None:
+    """Why `value` is not an array of `dtype` (any byte order) and rank `ndim`, or None if it is."""
+    want = np.dtype(dtype)
+    if (
+        not isinstance(value, np.ndarray)
+        or value.dtype.kind != want.kind
+        or (want.kind != "U" and value.dtype.itemsize != want.itemsize)
+        or value.ndim != ndim
+    ):
+        kind = "unicode" if want.kind == "U" else want.name
+        return f"must be {kind} {shape_text} but is {describe(value)}"
+    return None

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.npzfile import read_npz, write_npz_atomic
+from tracker.npzfile import mismatch, read_npz, write_npz_atomic
 
 JOINT_NAMES: tuple[str, ...] = (
     "head", "neck", "chest", "pelvis",
@@ -258,12 +258,6 @@ def _as_float(value: Any, dtype: type[np.floating], key: str, where: str) -> np.
     raise RecordingError(f"{where}: '{key}' must be numeric but is {array.dtype}; pass numbers.")
 
 
-def _describe(value: Any) -> str:
-    if isinstance(value, np.ndarray):
-        return f"{value.dtype} {value.shape}"
-    return type(value).__name__
-
-
 def _checked(arrays: Mapping[str, Any], where: str, path: Path | None) -> Recording:
     """Check `arrays` against the contract table and build the Recording they describe."""
 
@@ -272,15 +266,10 @@ def _checked(arrays: Mapping[str, Any], where: str, path: Path | None) -> Record
 
     def expect(key: str, dtype: type[np.generic], ndim: int, shape_text: str, fix: str) -> Any:
         """The array under `key` if its dtype (any byte order) and rank are right."""
-        value, want = arrays[key], np.dtype(dtype)
-        if (
-            not isinstance(value, np.ndarray)
-            or value.dtype.kind != want.kind
-            or (want.kind != "U" and value.dtype.itemsize != want.itemsize)
-            or value.ndim != ndim
-        ):
-            kind = "unicode" if want.kind == "U" else want.name
-            raise fail(f"'{key}' must be {kind} {shape_text} but is {_describe(value)}", fix)
+        value = arrays[key]
+        problem = mismatch(value, dtype, ndim, shape_text)
+        if problem:
+            raise fail(f"'{key}' {problem}", fix)
         return value
 
     missing = [key for key in _REQUIRED_KEYS if key not in arrays]

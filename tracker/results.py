@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.npzfile import read_npz, write_npz_atomic
+from tracker.npzfile import describe, mismatch, read_npz, write_npz_atomic
 from tracker.recording import JOINT_NAMES
 
 CONTRACT_KEYS: tuple[str, ...] = (
@@ -117,12 +117,6 @@ def load_result(path: str | os.PathLike[str]) -> TrackResult:
     return TrackResult(**checked)
 
 
-def _describe(value: Any) -> str:
-    if isinstance(value, np.ndarray):
-        return f"{value.dtype} {value.shape}"
-    return type(value).__name__
-
-
 def _checked(values: Mapping[str, Any], strict: bool) -> dict[str, Any]:
     """The TrackResult fields in `values`, checked; strict (files) refuses dtypes it would cast.
 
@@ -139,14 +133,9 @@ def _checked(values: Mapping[str, Any], strict: bool) -> dict[str, Any]:
                 raise _ContractError(f"'{key}' is not an array ({exc})", fix) from None
             if want.kind == "f" and value.dtype.kind in "fiu":
                 value = value.astype(want, copy=False)
-        if (
-            not isinstance(value, np.ndarray)
-            or value.dtype.kind != want.kind
-            or (want.kind != "U" and value.dtype.itemsize != want.itemsize)
-            or value.ndim != ndim
-        ):
-            kind = "unicode" if want.kind == "U" else want.name
-            raise _ContractError(f"'{key}' must be {kind} {shape_text} but is {_describe(value)}", fix)
+        problem = mismatch(value, dtype, ndim, shape_text)
+        if problem:
+            raise _ContractError(f"'{key}' {problem}", fix)
         return value
 
     joints = expect(
@@ -228,7 +217,7 @@ def _checked(values: Mapping[str, Any], strict: bool) -> dict[str, Any]:
         array = value if strict else np.asarray(value)
         if not isinstance(array, np.ndarray) or array.dtype.kind not in _PLAIN_KINDS:
             raise _ContractError(
-                f"extra '{key}' is {_describe(array)}, not a numeric, bool or string array",
+                f"extra '{key}' is {describe(array)}, not a numeric, bool or string array",
                 "store only arrays that numpy saves without pickling",
             )
         extras[key] = array
