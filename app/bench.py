@@ -1,0 +1,174 @@
+"""`python -m app.bench [RECORDING] [--frames N] [--out FILE]`: what showing one frame costs the server.
+
+Tracks the first N frames with fast settings, then, with every layer on (point cloud coloured by
+residual, mesh, skeleton, ground truth, the best 16 hypotheses, detections, camera and floor) and the
+panel images, measures over repeated passes through the stored frames:
+
+- draw: the playback thread's time for one frame, computing every array and queueing its
+  messages inside `server.atomic()` (what holds up playback);
+- encode: turning that frame's messages into one websocket payload the way viser's sender does
+  for each client (msgpack of the metadata, zstd, buffers appended), read from viser's message
+  buffer (a private structure: this is a measurement, not part of the app);
+- playback: frames per second a Debugger shows while playing the stored frames at the
+  recording's rate, with a headless Chromium connected when /usr/bin/chromium exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgspec
+import numpy as np
+import viser
+import zstandard
+
+from app.debugger import RECORDINGS, Debugger
+from app.panels import Panels
+from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers
+from app.session import Session
+from tracker.params import TrackerParams
+from tracker.recording import Recording, load_recording, save_recording
+
+FAST = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 400}}
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--disable-quic", "--no-first-run", "--disable-background-networking", "--disable-component-update",
+    "--disable-sync",
+]  # fmt: skip
+
+
+def save_first_frames(recording: Recording, n: int, path: Path) -> Path:
+    """Write the first `n` frames of a recording (with its ground truth) as a recording of their own:
+    a short input for measurements and tests."""
+    save_recording(path, recording.depth[:n], recording.intrinsics, recording.timestamps[:n], recording.meta,
+                   gt_joints=None if recording.gt_joints is None else recording.gt_joints[:n],
+                   gt_joint_names=recording.gt_joint_names)  # fmt: skip
+    return path
+
+
+def free_port() -> int:
+    """A TCP port nobody listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def encode_seconds(messages: list) -> tuple[float, int]:
+    """Seconds and bytes to encode `messages` into one payload as viser's per-client sender does."""
+    t0 = time.perf_counter()
+    buffers: list[memoryview] = []
+    serialised = tuple(m.as_serializable_dict(buffers) for m in messages)
+    inner = msgspec.msgpack.encode({"messages": serialised, "timestampSec": 0.0,
+                                    "binaryBufferLengths": tuple(b.nbytes for b in buffers)})  # fmt: skip
+    compressed = zstandard.ZstdCompressor(level=1).compress(inner)
+    payload = b"".join([compressed, *buffers])
+    return time.perf_counter() - t0, len(payload)
+
+
+def measure_draw(server: viser.ViserServer, session: Session, passes: int,
+                 hypotheses: int) -> dict[str, float]:  # fmt: skip
+    """Median and 90th percentile draw and encode cost of one frame with every layer on; the first
+    pass (each result drawn for the first time, nothing cached) is reported on its own too."""
+    rec = session.recording
+    scene = SceneLayers(server, rec.intrinsics, MeshCache(fine=False))
+    panels = Panels(server, rec.gt_joints is not None)
+    options = DrawOptions(visible={layer: True for layer in LAYERS}, colour_mode="residual",
+                          n_hypotheses=hypotheses)  # fmt: skip
+    buffer = server._websock_server.get_message_buffer()
+    draw, encode, sizes = [], [], []
+    stored = session.store.items()
+    for _ in range(passes):
+        for s in stored:
+            frame = rec.frame(s.result.index)
+            first = buffer.message_counter
+            t0 = time.perf_counter()
+            with server.atomic():
+                scene.draw(frame, s, options)
+                panels.show_frame(frame, s, len(rec))
+            draw.append(time.perf_counter() - t0)
+            with buffer.buffer_lock:
+                messages = [m for i, m in buffer.message_from_id.items() if i >= first]
+            seconds, size = encode_seconds(messages)
+            encode.append(seconds)
+            sizes.append(size)
+    scene.remove()
+    panels.remove()
+    ms = np.array(draw) * 1000.0
+    return {
+        "hypotheses_shown": hypotheses,
+        "draw_ms_median": float(np.median(ms)), "draw_ms_p90": float(np.percentile(ms, 90)),
+        "first_draw_ms_median": float(np.median(ms[: len(stored)])),
+        "encode_ms_median": float(np.median(encode) * 1000.0),
+        "bytes_per_frame": int(statistics.median(sizes)),
+        "frames_timed": len(draw),
+    }  # fmt: skip
+
+
+def measure_playback(server: viser.ViserServer, session: Session, seconds: float) -> float:
+    """Frames per second shown while playing stored frames (a browser watching when possible)."""
+    debugger = Debugger(server, session, fine_mesh=False, autoplay=True)
+    try:
+        if CHROMIUM.exists():
+            from playwright.sync_api import sync_playwright
+
+            with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+                browser = p.chromium.launch_persistent_context(
+                    profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
+                    viewport={"width": 1280, "height": 800},
+                )  # fmt: skip
+                page = browser.new_page()
+                page.goto(f"http://127.0.0.1:{server.get_port()}")
+                page.wait_for_function("window.__viserSceneTree !== undefined", timeout=60000)
+                time.sleep(seconds)
+                fps = debugger.playback_fps()
+                browser.close()
+        else:
+            time.sleep(seconds)
+            fps = debugger.playback_fps()
+    finally:
+        debugger.close()
+    return fps
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m app.bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("recording", nargs="?", default=str(RECORDINGS / "walk.npz"))
+    p.add_argument("--frames", type=int, default=8, help="frames to track and cycle through (default 8)")
+    p.add_argument("--passes", type=int, default=12, help="passes through them for the timing (default 12)")
+    p.add_argument("--hypotheses", type=int, default=16, help="hypotheses drawn per frame (default 16)")
+    p.add_argument("--out", help="also write the numbers to this JSON file")
+    args = p.parse_args(argv)
+    full = load_recording(args.recording)
+    k = min(args.frames, len(full))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = save_first_frames(full, k, Path(tmp) / "bench.npz")
+        session = Session(load_recording(path), TrackerParams.from_dict(FAST))
+        print(f"tracking {k} frames of {args.recording} ...", flush=True)
+        if not session.wait_for(k, 600):
+            print(f"error: tracking did not finish ({session.error})", file=sys.stderr)
+            return 1
+        server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+        try:
+            numbers = measure_draw(server, session, args.passes, args.hypotheses)
+            numbers["playback_fps"] = measure_playback(server, session, 6.0)
+        finally:
+            session.close()
+            server.stop()
+    size = f"{full.intrinsics.width}x{full.intrinsics.height}"
+    numbers.update(recording=str(args.recording), resolution=size, target_fps=full.fps)
+    print(json.dumps(numbers, indent=1))
+    if args.out:
+        Path(args.out).write_text(json.dumps(numbers, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

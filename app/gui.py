@@ -1,0 +1,188 @@
+"""Controls generated from the tracker's parameter tree, applied live to the running tracker.
+
+Each field of TrackerParams becomes one control, in folders that follow the tree: a slider where
+the field has a range (labelled with its unit, its help text as the hint), a checkbox for a flag,
+a dropdown for choices, a number box for PreprocessParams' numbers (they carry no metadata) and a
+vector for its 3-vectors. A change goes through `TrackerParams.replace_path`, so the tree's own
+checks decide what is valid; a refused value is put back and the reason shown under the controls
+and as a notification to whoever typed it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import typing
+from collections.abc import Callable, Iterator
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from tracker.params import TrackerParams
+
+
+@dataclasses.dataclass(frozen=True)
+class Leaf:
+    """One parameter: its dotted path, its dataclass field and its type."""
+
+    path: str
+    field: dataclasses.Field
+    hint: Any
+
+
+def walk(cls: type, prefix: str = "") -> Iterator[tuple[str, list[Leaf]]]:
+    """(group path, leaves) for a parameter dataclass and each nested group, depth first."""
+    hints = typing.get_type_hints(cls)
+    leaves, groups = [], []
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]):
+            groups.append((f"{prefix}{f.name}", hints[f.name]))
+        else:
+            leaves.append(Leaf(f"{prefix}{f.name}", f, hints[f.name]))
+    yield prefix.rstrip("."), leaves
+    for path, sub in groups:
+        yield from walk(sub, path + ".")
+
+
+def value_at(params: TrackerParams, path: str) -> Any:
+    node: Any = params
+    for key in path.split("."):
+        node = getattr(node, key)
+    return node
+
+
+def slider_step(lo: float, hi: float, default: float, integer: bool) -> float:
+    """A round step that gives a few hundred positions and still hits the default exactly."""
+    if integer:
+        return 1
+    step = 10.0 ** math.floor(math.log10((hi - lo) / 500.0))
+    while step > 1e-6 and abs(round(default / step) * step - default) > step * 1e-6:
+        step /= 10.0
+    return step
+
+
+class ParamControls:
+    """The "Parameters" folder: one control per parameter plus reset, save and load."""
+
+    def __init__(self, server: viser.ViserServer, get: Callable[[], TrackerParams],
+                 apply: Callable[[TrackerParams], None], save_dir: Path) -> None:
+        self._get, self._apply, self._save_dir = get, apply, save_dir
+        self._lock = threading.RLock()
+        self.controls: dict[str, viser.GuiInputHandle] = {}
+        gui = server.gui
+        with gui.add_folder("Parameters", expand_by_default=False):
+            self.message = gui.add_markdown("")
+            self.reset_button = gui.add_button("Reset to defaults", icon=viser.Icon.REFRESH)
+            self.save_button = gui.add_button("Save parameters JSON", icon=viser.Icon.DEVICE_FLOPPY)
+            self.load_button = gui.add_upload_button(
+                "Load parameters JSON", icon=viser.Icon.UPLOAD, mime_type="application/json"
+            )
+            params = get()
+            folders: dict[str, Any] = {}
+            for group, leaves in walk(TrackerParams):
+                if group:
+                    parent = folders.get(group.rpartition(".")[0])
+                    with parent if parent is not None else nullcontext():
+                        folders[group] = gui.add_folder(group.rpartition(".")[2], expand_by_default=False)
+                with folders[group] if group else nullcontext():
+                    for leaf in leaves:
+                        handle = self._add(gui, leaf, value_at(params, leaf.path))
+                        if handle is not None:
+                            self.controls[leaf.path] = handle
+                            handle.on_update(self._on_change(leaf.path))
+        self.reset_button.on_click(lambda _: self.load(TrackerParams(), "defaults"))
+        self.save_button.on_click(self._save)
+        self.load_button.on_upload(self._upload)
+
+    # --- building -------------------------------------------------------------------------
+
+    @staticmethod
+    def _add(gui: viser.GuiApi, leaf: Leaf, value: Any) -> viser.GuiInputHandle | None:
+        meta = leaf.field.metadata
+        name = leaf.path.rpartition(".")[2]
+        unit = meta.get("unit", "")
+        label = f"{name} ({unit})" if unit else name
+        lo, hi = meta.get("range", (None, None))
+        help_text = meta.get("help", "")
+        hint = help_text + (f" [{lo} to {hi}{' ' + unit if unit else ''}]" if lo is not None else "")
+        hint = hint or None
+        if leaf.hint is bool:
+            return gui.add_checkbox(label, value, hint=hint)
+        if meta.get("choices"):
+            return gui.add_dropdown(label, meta["choices"], initial_value=value, hint=hint)
+        if leaf.hint in (int, float):
+            integer = leaf.hint is int
+            if lo is not None and hi is not None:
+                return gui.add_slider(label, min=lo, max=hi, step=slider_step(lo, hi, value, integer),
+                                      initial_value=value, hint=hint)  # fmt: skip
+            return gui.add_number(label, value, min=0 if value >= 0 else None, step=1 if integer else None,
+                                  hint=hint)  # fmt: skip
+        if isinstance(value, tuple) and len(value) == 3:
+            return gui.add_vector3(label, value, hint=hint)
+        if leaf.hint is str:
+            return gui.add_text(label, value, hint=hint)
+        return None
+
+    # --- changes ----------------------------------------------------------------------------
+
+    def _on_change(self, path: str) -> Callable[[viser.GuiEvent], None]:
+        def changed(event: viser.GuiEvent) -> None:
+            handle = self.controls[path]
+            with self._lock:  # two controls changed at once must not drop one of the changes
+                params = self._get()
+                current = value_at(params, path)
+                if handle.value == current:
+                    return  # our own write-back, or nothing new
+                try:
+                    new = params.replace_path(path, handle.value)
+                except (ValueError, KeyError, TypeError) as exc:
+                    self.refuse(f"`{path}` = {handle.value!r} refused: {exc}", event.client)
+                    handle.value = current
+                    return
+                self.message.content = ""
+                self._apply(new)
+
+        return changed
+
+    def refuse(self, text: str, client: viser.ClientHandle | None) -> None:
+        """Show why a value was not taken, under the controls and to the client that sent it."""
+        self.message.content = f"**⚠ {text}**"
+        if client is not None:
+            client.add_notification("Value refused", text, color="red", auto_close_seconds=8.0)
+
+    def show(self, params: TrackerParams) -> None:
+        """Set every control to `params` (already applied, so the callbacks see no change)."""
+        for path, handle in self.controls.items():
+            handle.value = value_at(params, path)
+
+    def load(self, params: TrackerParams, source: str) -> None:
+        """Apply a whole parameter set (defaults or a file) and show it."""
+        self._apply(params)
+        self.show(params)
+        self.message.content = f"parameters loaded from {source}"
+
+    def _save(self, event: viser.GuiEvent) -> None:
+        text = self._get().to_json()
+        self._save_dir.mkdir(parents=True, exist_ok=True)
+        path = self._save_dir / "params.json"
+        path.write_text(text + "\n")
+        self.message.content = f"saved to `{path}`"
+        if event.client is not None:
+            event.client.send_file_download("params.json", text.encode())
+
+    def _upload(self, event: viser.GuiEvent) -> None:
+        upload = self.load_button.value
+        self.load_json(upload.content, upload.name, event.client)
+
+    def load_json(self, content: bytes, name: str, client: viser.ClientHandle | None) -> bool:
+        """Apply a parameter file's content; a bad file is refused with the reason shown."""
+        try:
+            params = TrackerParams.from_json(content.decode("utf-8", errors="replace"))
+        except ValueError as exc:
+            self.refuse(f"{name} refused: {exc}", client)
+            return False
+        self.load(params, f"`{name}`")
+        return True

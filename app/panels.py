@@ -1,0 +1,119 @@
+"""The side panel: measured / rendered / residual images, live plots and the stats line.
+
+The images change with every shown frame; the plots only when the result store changes (they
+span every tracked frame), so playback does not re-send them 25 times a second.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from app import colours
+from app.session import ResultStore, Stored
+from tracker.recording import Frame
+
+STAGES = ("preprocess", "search", "finish", "total")
+_STAGE_COLOURS = ("#2a9d8f", "#e76f51", "#8d99ae", "#264653")
+
+
+def _resize_nearest(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    rows = (np.arange(shape[0]) * image.shape[0]) // shape[0]
+    cols = (np.arange(shape[1]) * image.shape[1]) // shape[1]
+    return image[rows[:, None], cols[None, :]]
+
+
+def frame_images(frame: Frame, stored: Stored | None) -> np.ndarray:
+    """Measured depth | best rendered depth | residual, side by side, (H, 3W + 4, 3) uint8."""
+    shape = frame.depth.shape
+    measured = colours.depth_image(frame.depth, shape, 0.5, 5.0)
+    rendered = np.zeros_like(measured)
+    residual = np.zeros_like(measured)
+    if stored is not None and stored.result.rendered is not None:
+        r = stored.result
+        rendered = colours.depth_image(_resize_nearest(r.rendered, shape), shape, 0.5, 5.0)
+        if r.residual is not None:
+            truncation = stored.params.likelihood.truncation_m
+            residual = colours.residual_colours(_resize_nearest(r.residual, shape), truncation)
+    gap = np.full((shape[0], 2, 3), 255, np.uint8)
+    return np.concatenate([measured, gap, rendered, gap, residual], axis=1)
+
+
+def series(store: ResultStore, gt: np.ndarray | None) -> dict[str, np.ndarray]:
+    """Per tracked frame: index, mean joint error (mm, NaN without ground truth), log-likelihood,
+    whether the automatic start ran, and stage times (ms), as the plots show them."""
+    items = [s for s in store.items() if s.result.has_estimate]
+    out: dict[str, np.ndarray] = {"frame": np.array([s.result.index for s in items], np.float64)}
+    if gt is not None:
+        err = [np.nanmean(np.linalg.norm(s.result.joints - gt[s.result.index], axis=1)) * 1000.0
+               if np.isfinite(gt[s.result.index]).any() else np.nan for s in items]  # fmt: skip
+        out["error_mm"] = np.array(err, np.float64)
+    out["log_likelihood"] = np.array([s.result.log_likelihood for s in items], np.float64)
+    out["started"] = np.array([s.result.status == "started" for s in items], bool)
+    for stage in STAGES:
+        out[stage] = np.array([s.result.timings.get(stage, 0.0) * 1000.0 for s in items], np.float64)
+    return out
+
+
+class Panels:
+    """A docked panel left of the scene with the images, plots and stats of the session."""
+
+    def __init__(self, server: viser.ViserServer, has_truth: bool) -> None:
+        gui = server.gui
+        self.panel = gui.add_panel()
+        with self.panel.add_tab("Views", viser.Icon.CHART_LINE):
+            self.frame_text = gui.add_markdown("**frame** -")
+            self.images = gui.add_image(
+                np.zeros((8, 26, 3), np.uint8), label="measured · rendered · residual", format="jpeg",
+                jpeg_quality=90,
+            )
+            self.stats = gui.add_markdown("")
+            x_scale = {"x": {"time": False}}
+            axes = ({}, {"size": 64})  # room for the sign of large negative numbers
+            empty = (np.zeros(1), np.zeros(1))
+            self.error_plot = gui.add_uplot(
+                empty, ({"label": "frame"}, {"label": "joint error (mm)", "stroke": "#d62828", "width": 1.5}),
+                title="mean joint error vs ground truth (mm)", scales=x_scale, axes=axes, height=150,
+                visible=has_truth,
+            )  # fmt: skip
+            self.loglik_plot = gui.add_uplot(
+                empty, ({"label": "frame"}, {"label": "log-likelihood", "stroke": "#1d3557", "width": 1.5}),
+                title="log-likelihood", scales=x_scale, axes=axes, height=150,
+            )  # fmt: skip
+            stage_series = tuple(
+                {"label": f"{stage} (ms)", "stroke": colour, "width": 1.2}
+                for stage, colour in zip(STAGES, _STAGE_COLOURS, strict=True)
+            )
+            self.time_plot = gui.add_uplot(
+                (np.zeros(1),) * (len(STAGES) + 1), ({"label": "frame"}, *stage_series),
+                title="time per stage (ms; automatic starts left out)", scales=x_scale, axes=axes,
+                height=170,
+            )  # fmt: skip
+        self.panel.dock_left()
+        self.panel.set_width(400)
+        self._plotted = -1
+
+    def remove(self) -> None:
+        self.panel.remove()
+
+    def show_frame(self, frame: Frame, stored: Stored | None, n_frames: int) -> None:
+        """The images and frame line of the shown frame."""
+        status = "not tracked yet" if stored is None else stored.result.status
+        self.frame_text.content = f"**frame {frame.index}** of {n_frames} · t = {frame.time:.2f} s · {status}"
+        self.images.image = frame_images(frame, stored)
+
+    def update_plots(self, store: ResultStore, gt: np.ndarray | None) -> None:
+        """Re-send the plots when the store has changed since the last call."""
+        if store.version == self._plotted:
+            return
+        self._plotted = store.version
+        data = series(store, gt)
+        if len(data["frame"]) == 0:
+            return
+        if "error_mm" in data and np.isfinite(data["error_mm"]).any():
+            ok = np.isfinite(data["error_mm"])  # uPlot wants no NaN: leave frames without truth out
+            self.error_plot.data = (data["frame"][ok], data["error_mm"][ok])
+        self.loglik_plot.data = (data["frame"], data["log_likelihood"])
+        tracked = ~data["started"]  # an automatic start takes ten times a frame: it would flatten the rest
+        if tracked.any():
+            self.time_plot.data = (data["frame"][tracked], *(data[stage][tracked] for stage in STAGES))

@@ -1,0 +1,416 @@
+"""The 3-D scene layers: nodes made once per recording, updated per frame from a FrameResult.
+
+Everything sits under one `/world` frame whose rotation turns the camera frame (x right, y down,
+z forward) upright in the viewer (z up), so every layer is drawn in camera coordinates, exactly
+as the tracker reports them. Nodes are created once and then only their arrays and poses are
+assigned: creating nodes is what costs, and viser collapses repeated updates of one property.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import trimesh
+import viser
+from scipy.spatial.transform import Rotation
+
+from app import colours
+from app.session import Stored
+from tracker.body import BodyModel
+from tracker.recording import Frame, Intrinsics
+from tracker.shape import BodyShape
+from tracker.skin import SkinnedMesh
+
+# Bones of the contract's joint vocabulary, as index pairs, for drawing skeletons.
+BONES = np.array(
+    [(0, 1), (1, 2), (2, 3), (1, 4), (4, 5), (5, 6), (1, 7), (7, 8), (8, 9),
+     (3, 10), (10, 11), (11, 12), (3, 13), (13, 14), (14, 15)]
+)  # fmt: skip
+# Camera frame (y down, z forward) -> viewer frame (z up): a -90 degree turn about x.
+CAMERA_TO_VIEW = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+WORLD_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
+
+LAYERS = (
+    "point cloud", "body mesh", "skeleton", "ground truth", "hypotheses", "detections",
+    "geodesic paths", "camera and floor",
+)  # fmt: skip
+COLOUR_MODES = ("depth", "residual", "segmentation")
+
+_SPHERE = trimesh.creation.icosphere(subdivisions=1)
+_CYLINDER = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=8)  # unit, along z
+_EMPTY_Q = np.zeros((0, 4), np.float32)
+_EMPTY_P = np.zeros((0, 3), np.float32)
+
+
+@dataclass(frozen=True)
+class DrawOptions:
+    """What the layers show; changing any of it means a redraw."""
+
+    visible: Mapping[str, bool]
+    colour_mode: str = "depth"
+    n_hypotheses: int = 16
+    mesh_opacity: float = 1.0  # below 1 the skeleton and hypotheses show through the body
+    cloud_stride: int = 1
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One head/hand/foot detection as the layer draws it."""
+
+    label: str
+    position: np.ndarray  # (3,) camera frame, metres
+    score: float
+    status: str  # "accepted", "pruned", "rejected" or "detected" (not yet judged)
+    path: np.ndarray | None  # (P, 3) geodesic path to it, when the detector gives one
+
+
+def detections_of(result: Any) -> list[Detection]:
+    """The detections a FrameResult carries, read tolerantly: FrameResult has no `detections` yet,
+    so any sequence of objects or dicts with label, position and score (tracker.detect.Detection
+    has them), and optionally a status or accepted/pruned flags and a path, is understood; none
+    gives an empty list."""
+    out = []
+    for d in getattr(result, "detections", None) or ():
+        def get(key: str, d: Any = d) -> Any:
+            return d.get(key) if isinstance(d, Mapping) else getattr(d, key, None)
+
+        status, accepted = get("status"), get("accepted")
+        if status is None:
+            status = ("accepted" if accepted else "pruned" if get("pruned") else
+                      "rejected" if accepted is False else "detected")  # fmt: skip
+        path = get("path")
+        out.append(Detection(
+            label=str(get("label") or get("kind") or "?"),
+            position=np.asarray(get("position"), np.float32).reshape(3),
+            score=float(get("score") or 0.0),
+            status=str(status),
+            path=None if path is None else np.asarray(path, np.float32).reshape(-1, 3),
+        ))  # fmt: skip
+    return out
+
+
+def to_view(points_camera: np.ndarray) -> np.ndarray:
+    """Camera-frame points -> the viewer's frame (for placing the viewer's own camera)."""
+    return np.asarray(points_camera, np.float64) @ CAMERA_TO_VIEW.T
+
+
+def quaternions_z_to(directions: np.ndarray) -> np.ndarray:
+    """(N, 3) unit vectors -> (N, 4) wxyz turning +z onto each (the cylinders' axis)."""
+    d = np.asarray(directions, np.float64)
+    q = np.stack([1.0 + d[:, 2], -d[:, 1], d[:, 0], np.zeros(len(d))], axis=1)
+    flipped = q[:, 0] < 1e-9  # pointing along -z: any half turn about a horizontal axis
+    q[flipped] = (0.0, 1.0, 0.0, 0.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def matrices_to_wxyz(rotations: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 4) wxyz quaternions."""
+    xyzw = Rotation.from_matrix(rotations).as_quat()
+    return np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)
+
+
+def skeleton_segments(joints: np.ndarray) -> np.ndarray:
+    """(..., 16, 3) joints -> (..., 15, 2, 3) bone segments."""
+    return np.stack([joints[..., BONES[:, 0], :], joints[..., BONES[:, 1], :]], axis=-2)
+
+
+def capsule_instances(segments: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 2, 3) segments -> unit-cylinder instance positions, wxyz and per-axis scales."""
+    a, b = segments[:, 0].astype(np.float64), segments[:, 1].astype(np.float64)
+    delta = b - a
+    length = np.linalg.norm(delta, axis=1)
+    direction = delta / np.maximum(length, 1e-9)[:, None]
+    scales = np.stack([np.full_like(length, radius), np.full_like(length, radius), length], axis=1)
+    return (a + b) / 2, quaternions_z_to(direction), scales
+
+
+class MeshCache:
+    """Display meshes per body shape. The fine mesh takes many seconds to build, so the coarse
+    tracking mesh stands in while a background thread builds it; `version` counts finished builds
+    so that a paused view knows to redraw."""
+
+    def __init__(self, fine: bool) -> None:
+        self.fine = fine
+        self.version = 0
+        self._lock = threading.Lock()
+        self._coarse: dict[BodyShape, SkinnedMesh] = {}
+        self._ready: dict[BodyShape, SkinnedMesh] = {}
+
+    def get(self, shape: BodyShape) -> tuple[SkinnedMesh, bool]:
+        """The best mesh available now for `shape` and whether it is the final one."""
+        with self._lock:
+            if shape in self._ready:
+                return self._ready[shape], True
+            coarse = self._coarse.get(shape)
+        if coarse is None:
+            model = BodyModel(shape)
+            coarse = model.tracking_mesh
+            with self._lock:
+                self._coarse[shape] = coarse
+            if self.fine:
+                builder = threading.Thread(target=self._build, args=(shape, model), name="display-mesh")
+                builder.daemon = True
+                builder.start()
+        return coarse, not self.fine
+
+    def _build(self, shape: BodyShape, model: BodyModel) -> None:
+        mesh = model.display_mesh
+        with self._lock:
+            self._ready[shape] = mesh
+            self.version += 1
+
+
+class SceneLayers:
+    """The scene nodes of one recording and how a frame updates them.
+
+    Only one thread may call `draw` at a time (the debugger's playback thread does).
+    """
+
+    def __init__(self, server: viser.ViserServer, intrinsics: Intrinsics, meshes: MeshCache) -> None:
+        self.server = server
+        self.meshes = meshes
+        scene = server.scene
+        self._models: dict[BodyShape, BodyModel] = {}
+        self._hyp_joints: dict[int, tuple[Stored, np.ndarray]] = {}
+        self._visible: dict[str, bool] = {}
+        self.world = scene.add_frame("/world", wxyz=WORLD_WXYZ, show_axes=False)
+        self.cloud = scene.add_point_cloud(
+            "/world/cloud", _EMPTY_P, (0, 0, 0), point_size=0.007, precision="float32", point_shape="square"
+        )
+        self._mesh_key: tuple[BodyShape, int] | None = None
+        self.mesh: viser.MeshSkinnedHandle = self._add_mesh(BodyShape(), visible=False)
+        self.joints = scene.add_batched_meshes_simple(
+            "/world/skeleton/joints", _SPHERE.vertices, _SPHERE.faces, _EMPTY_Q, _EMPTY_P,
+            batched_colors=(250, 250, 250), lod="off",
+        )  # fmt: skip
+        self.bones = scene.add_line_segments(
+            "/world/skeleton/bones", np.zeros((1, 2, 3)), (255, 255, 255), thickness=0.012, visible=False
+        )
+        self.truth_joints = scene.add_batched_meshes_simple(
+            "/world/truth/joints", _SPHERE.vertices, _SPHERE.faces, _EMPTY_Q, _EMPTY_P, lod="off"
+        )
+        self.truth_bones = scene.add_line_segments(
+            "/world/truth/bones", np.zeros((1, 2, 3)), (40, 200, 80), thickness=0.008, visible=False
+        )
+        self.hypotheses = scene.add_batched_meshes_simple(
+            "/world/hypotheses", _CYLINDER.vertices, _CYLINDER.faces, _EMPTY_Q, _EMPTY_P,
+            opacity=0.5, lod="off", cast_shadow=False, receive_shadow=False,
+        )  # fmt: skip
+        self.detections = scene.add_batched_meshes_simple(
+            "/world/detections", _SPHERE.vertices, _SPHERE.faces, _EMPTY_Q, _EMPTY_P, lod="off"
+        )
+        self._labels: list[viser.LabelHandle] = []
+        self.paths = scene.add_line_segments(
+            "/world/geodesic_paths", np.zeros((1, 2, 3)), (240, 240, 240), thickness=0.006, visible=False
+        )
+        vfov = 2.0 * np.arctan2(intrinsics.height / 2.0, intrinsics.fy)
+        self.frustum = scene.add_camera_frustum(
+            "/world/camera", fov=float(vfov), aspect=intrinsics.width / intrinsics.height, scale=0.25,
+            color=(60, 60, 60),
+        )  # fmt: skip
+        self.floor = scene.add_grid(
+            "/world/floor", width=6.0, height=6.0, cell_size=0.5, section_size=1.0, plane_opacity=0.15,
+            plane_color=(180, 200, 180), visible=False,
+        )  # fmt: skip
+
+    def remove(self) -> None:
+        """Take this recording's nodes out of the scene."""
+        self.world.remove()
+
+    # --- per frame ----------------------------------------------------------------------
+
+    def draw(self, frame: Frame, stored: Stored | None, options: DrawOptions) -> None:
+        """Update every layer to `frame` and its stored result (None: not tracked yet)."""
+        result = None if stored is None else stored.result
+        on = options.visible
+        estimate = result is not None and result.has_estimate
+        if on["point cloud"]:
+            self._draw_cloud(frame, stored, options)
+        self._show(self.cloud, on["point cloud"])
+
+        if estimate and on["body mesh"]:
+            self._draw_mesh(result, None if options.mesh_opacity >= 0.999 else options.mesh_opacity)
+        self._show(self.mesh, estimate and on["body mesh"])
+
+        if estimate and on["skeleton"]:
+            self._set_spheres(self.joints, result.joints, 0.03, (250, 250, 250))
+            self.bones.points = skeleton_segments(result.joints).astype(np.float32)
+        self._show(self.joints, estimate and on["skeleton"])
+        self._show(self.bones, estimate and on["skeleton"])
+
+        truth = frame.gt_joints is not None and bool(np.isfinite(frame.gt_joints).any())
+        if truth and on["ground truth"]:
+            self._draw_truth(frame.gt_joints, result.joints if estimate else None)
+        self._show(self.truth_joints, truth and on["ground truth"])
+        self._show(self.truth_bones, truth and on["ground truth"])
+
+        n_hyp = 0
+        if estimate and on["hypotheses"]:
+            n_hyp = self._draw_hypotheses(stored, options.n_hypotheses)
+        self._show(self.hypotheses, n_hyp > 0)
+
+        dets = detections_of(result) if result is not None else []
+        self._draw_detections(dets, on["detections"], on["geodesic paths"])
+
+        floor = None if result is None else result.preprocessed.floor_plane
+        if floor is not None and on["camera and floor"]:
+            self._place_floor(floor, result.preprocessed.centroid)
+        self._show(self.floor, floor is not None and on["camera and floor"])
+        self._show(self.frustum, on["camera and floor"])
+
+    def _show(self, handle: viser.SceneNodeHandle, visible: bool) -> None:
+        """Set a node's visibility, sending nothing when it does not change."""
+        if self._visible.get(handle.name) != visible:
+            handle.visible = visible
+            self._visible[handle.name] = visible
+
+    def _model(self, shape: BodyShape) -> BodyModel:
+        if shape not in self._models:
+            self._models[shape] = BodyModel(shape)
+        return self._models[shape]
+
+    def _draw_cloud(self, frame: Frame, stored: Stored | None, options: DrawOptions) -> None:
+        result = None if stored is None else stored.result
+        s = options.cloud_stride
+        depth = frame.depth[::s, ::s]
+        mask = depth > 0
+        points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask]
+        mode = options.colour_mode if result is not None else "depth"
+        if mode == "residual" and result.residual is not None:
+            res = result.residual
+            rows = (np.arange(frame.depth.shape[0]) * res.shape[0]) // frame.depth.shape[0]
+            cols = (np.arange(frame.depth.shape[1]) * res.shape[1]) // frame.depth.shape[1]
+            full = res[rows[:, None], cols[None, :]][::s, ::s]
+            cols_rgb = colours.residual_colours(full[mask], stored.params.likelihood.truncation_m)
+        elif mode == "segmentation":
+            cols_rgb = colours.label_colours(result.preprocessed.labels[::s, ::s][mask])
+        else:
+            cols_rgb = colours.depth_colours(depth[mask], 0.5, 5.0)
+        if len(points) == 0:
+            points, cols_rgb = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)
+        self.cloud.points = points.astype(np.float32)
+        self.cloud.colors = cols_rgb
+
+    def _add_mesh(self, shape: BodyShape, visible: bool) -> viser.MeshSkinnedHandle:
+        mesh, final = self.meshes.get(shape)
+        self._mesh_key = (shape, mesh.n_vertices)
+        origins = self._model(shape).skeleton.joint_origins
+        weights = np.zeros((mesh.n_vertices, len(origins)), np.float32)
+        np.add.at(weights, (np.arange(mesh.n_vertices)[:, None], mesh.bone_indices), mesh.bone_weights)
+        handle = self.server.scene.add_mesh_skinned(
+            "/world/body/mesh", mesh.rest_vertices, mesh.faces,
+            bone_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (len(origins), 1)), bone_positions=origins,
+            skin_weights=weights, color=(120, 170, 230), visible=visible, flat_shading=not final,
+        )  # fmt: skip
+        self._visible[handle.name] = visible
+        return handle
+
+    def _draw_mesh(self, result: Any, opacity: float | None) -> None:
+        mesh, _ = self.meshes.get(result.shape)
+        if self._mesh_key != (result.shape, mesh.n_vertices):
+            self.mesh.remove()
+            self.mesh = self._add_mesh(result.shape, visible=True)
+        if self.mesh.opacity != opacity:
+            self.mesh.opacity = opacity
+        world = result.part_transforms
+        wxyz = matrices_to_wxyz(world[:, :3, :3])
+        for bone, q, p in zip(self.mesh.bones, wxyz, world[:, :3, 3], strict=True):
+            bone.wxyz = q
+            bone.position = p
+
+    @staticmethod
+    def _set_spheres(handle: viser.BatchedMeshHandle, centres: np.ndarray, radius: float | np.ndarray,
+                     colour: Sequence[int] | np.ndarray, opacities: np.ndarray | None = None) -> None:
+        ok = np.isfinite(centres).all(axis=1)
+        n = int(ok.sum())
+        handle.batched_positions = centres[ok].astype(np.float32)
+        handle.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
+        scale = np.broadcast_to(np.asarray(radius, np.float32), (len(centres),))[ok]
+        handle.batched_scales = np.repeat(scale[:, None], 3, axis=1)
+        colour = np.asarray(colour, np.uint8)
+        handle.batched_colors = colour[ok] if colour.ndim == 2 else np.tile(colour, (n, 1))
+        if opacities is not None:
+            handle.batched_opacities = opacities[ok].astype(np.float32)
+
+    def _draw_truth(self, gt: np.ndarray, estimate: np.ndarray | None) -> None:
+        if estimate is None:
+            colour = np.tile(np.uint8([40, 200, 80]), (len(gt), 1))
+        else:
+            colour = colours.error_colours(np.linalg.norm(estimate - gt, axis=1))
+        self._set_spheres(self.truth_joints, gt, 0.025, colour)
+        seg = skeleton_segments(gt)
+        ok = np.isfinite(seg).all(axis=(1, 2))
+        if ok.any():
+            self.truth_bones.points = seg[ok].astype(np.float32)
+
+    def _hypothesis_joints(self, stored: Stored, k: int) -> np.ndarray:
+        """Joints of a result's best k hypotheses, posed once per result and kept: posing is
+        most of this layer's cost, and playback shows each stored frame many times."""
+        index = stored.result.index
+        cached = self._hyp_joints.get(index)
+        if cached is None or cached[0] is not stored or len(cached[1]) < k:
+            result = stored.result
+            n = max(k, min(len(result.hypotheses), 16))
+            cached = (stored, self._model(result.shape).joints(result.hypotheses[:n]))
+            self._hyp_joints[index] = cached
+        return cached[1][:k]
+
+    def _draw_hypotheses(self, stored: Stored, k: int) -> int:
+        """The best k hypotheses as capsule skeletons coloured by score, in one batched node."""
+        scores = stored.result.hypothesis_scores
+        k = min(k, len(stored.result.hypotheses))
+        if k == 0:
+            return 0
+        joints = self._hypothesis_joints(stored, k)
+        seg = skeleton_segments(joints).reshape(-1, 2, 3)
+        positions, wxyz, scales = capsule_instances(seg, 0.012)
+        per_hyp = colours.score_colours(scores[:k])
+        fade = np.linspace(1.0, 0.35, k, dtype=np.float32)  # best first: most opaque
+        h = self.hypotheses
+        h.batched_positions = positions.astype(np.float32)
+        h.batched_wxyzs = wxyz.astype(np.float32)
+        h.batched_scales = scales.astype(np.float32)
+        h.batched_colors = np.repeat(per_hyp, len(BONES), axis=0)
+        h.batched_opacities = np.repeat(fade, len(BONES))
+        return k
+
+    def _draw_detections(self, dets: list[Detection], show: bool, show_paths: bool) -> None:
+        """Spheres coloured by class; accepted big and opaque, pruned fainter, rejected faint and small."""
+        size = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035}
+        alpha = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25}
+        if show and dets:
+            self._set_spheres(
+                self.detections, np.array([d.position for d in dets]),
+                np.array([size.get(d.status, 0.035) for d in dets]),
+                np.array([colours.CLASS_COLOURS.get(d.label, (160, 160, 160)) for d in dets]),
+                np.array([alpha.get(d.status, 0.25) for d in dets]),
+            )  # fmt: skip
+        self._show(self.detections, show and bool(dets))
+        while len(self._labels) < len(dets):
+            self._labels.append(self.server.scene.add_label(
+                f"/world/detections/labels/{len(self._labels)}", "", font_screen_scale=0.8,
+                anchor="bottom-center", visible=False,
+            ))  # fmt: skip
+        for i, label in enumerate(self._labels):
+            if i < len(dets) and show:
+                d = dets[i]
+                label.text = f"{d.label} {d.score:.2f} {d.status}"
+                label.position = tuple(float(v) for v in d.position + np.float32([0, -0.08, 0]))
+            self._show(label, i < len(dets) and show)
+        paths = [d.path for d in dets if d.path is not None and len(d.path) > 1]
+        if show_paths and paths:
+            segments = [np.stack([p[:-1], p[1:]], axis=1) for p in paths]
+            self.paths.points = np.concatenate(segments).astype(np.float32)
+        self._show(self.paths, show_paths and bool(paths))
+
+    def _place_floor(self, plane: np.ndarray, near: np.ndarray | None) -> None:
+        """Lay the grid in the floor plane, centred below the subject (or ahead of the camera)."""
+        n, d = plane[:3].astype(np.float64), float(plane[3])
+        p = np.array([0.0, 0.0, 3.0]) if near is None else np.asarray(near, np.float64)
+        foot = p - (n @ p + d) * n
+        self.floor.position = tuple(foot)
+        self.floor.wxyz = tuple(quaternions_z_to(n[None])[0])

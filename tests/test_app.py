@@ -1,0 +1,265 @@
+"""The web debugger without a browser: parameter controls, the tracking session, layers, exports."""
+
+from __future__ import annotations
+
+import copy
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+
+from app import colours
+from app.__main__ import main
+from app.bench import FAST, free_port, save_first_frames
+from app.debugger import Debugger
+from app.export import joints_csv, track_result, write_tracks
+from app.gui import ParamControls, walk
+from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
+from app.session import ResultStore, Session, Stored
+from tracker.params import TrackerParams
+from tracker.recording import load_recording, save_recording
+from tracker.results import load_result
+
+REPO = Path(__file__).resolve().parents[1]
+N_FRAMES = 6  # the first frames of the bundled walk recording (with ground truth)
+
+
+def copied_session(session: Session, start: bool = False) -> Session:
+    """A session holding another one's results (with a worker of its own only if `start`)."""
+    return Session(session.recording, session.params, start=start, results=session.store.items())
+
+
+@pytest.fixture
+def server():
+    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    yield s
+    s.stop()
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory) -> Session:
+    walk = load_recording(REPO / "recordings" / "walk.npz")
+    path = save_first_frames(walk, N_FRAMES, tmp_path_factory.mktemp("app") / "walk6.npz")
+    session = Session(load_recording(path), TrackerParams.from_dict(FAST))
+    assert session.wait_for(N_FRAMES, 300), session.error
+    yield session
+    session.close()
+
+
+def wait_until(condition, timeout: float = 60.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+# --- parameter controls -----------------------------------------------------------------
+
+
+class Holder:
+    """Stands in for the session: holds the parameters the controls read and apply."""
+
+    def __init__(self) -> None:
+        self.params = TrackerParams()
+        self.applied: list[TrackerParams] = []
+
+    def apply(self, params: TrackerParams) -> None:
+        self.params = params
+        self.applied.append(params)
+
+
+def make_controls(server: viser.ViserServer, tmp_path: Path) -> tuple[ParamControls, Holder]:
+    holder = Holder()
+    return ParamControls(server, lambda: holder.params, holder.apply, tmp_path), holder
+
+
+def test_controls_follow_the_parameter_tree(server, tmp_path: Path) -> None:
+    controls, _ = make_controls(server, tmp_path)
+    leaves = [leaf.path for _, group in walk(TrackerParams) for leaf in group]
+    assert sorted(controls.controls) == sorted(leaves)
+    c = controls.controls
+    assert isinstance(c["search.max_passes"], viser.GuiSliderHandle)
+    assert (c["search.max_passes"].min, c["search.max_passes"].max, c["search.max_passes"].step) == (1, 10, 1)
+    assert c["likelihood.truncation_m"].label == "truncation_m (m)"
+    assert "largest error one pixel can contribute" in c["likelihood.truncation_m"].hint
+    assert isinstance(c["search.limb_poses"], viser.GuiCheckboxHandle)
+    assert c["renderer"].options == ("gl", "ref")
+    assert isinstance(c["preprocess.ransac_sample"], viser.GuiNumberHandle)  # no metadata: a number box
+    assert c["preprocess.floor_up"].value == (0.0, -1.0, 0.0)
+    for path, handle in c.items():  # every default is exactly representable by its control
+        if isinstance(handle, viser.GuiSliderHandle):
+            assert handle.min <= handle.value <= handle.max, path
+
+
+def test_a_change_is_applied_to_the_parameters(server, tmp_path: Path) -> None:
+    controls, holder = make_controls(server, tmp_path)
+    controls.controls["search.max_passes"].value = 2
+    controls.controls["likelihood.truncation_m"].value = 0.2
+    assert holder.params.search.max_passes == 2 and holder.params.likelihood.truncation_m == 0.2
+    assert controls.message.content == ""
+
+
+def test_bad_values_are_refused_with_a_message(server, tmp_path: Path) -> None:
+    controls, holder = make_controls(server, tmp_path)
+    c = controls.controls
+    c["preprocess.min_range_m"].value = 6.0  # above max_range_m
+    assert holder.params == TrackerParams() and holder.applied == []
+    assert c["preprocess.min_range_m"].value == 0.3  # put back
+    assert "preprocess.min_range_m" in controls.message.content and "refused" in controls.message.content
+    assert "min_range_m < max_range_m" in controls.message.content
+    c["search.max_passes"].value = 50
+    assert c["search.max_passes"].value == 3 and "outside [1, 10]" in controls.message.content
+    c["search.max_passes"].value = 4  # a good value clears the message
+    assert holder.params.search.max_passes == 4 and controls.message.content == ""
+
+
+def test_parameters_load_from_json_and_reset(server, tmp_path: Path) -> None:
+    controls, holder = make_controls(server, tmp_path)
+    assert controls.load_json(b'{"search": {"max_passes": 4}, "renderer": "ref"}', "p.json", None)
+    assert holder.params.search.max_passes == 4 and controls.controls["search.max_passes"].value == 4
+    assert controls.controls["renderer"].value == "ref"
+    assert not controls.load_json(b'{"search": {"max_pases": 4}}', "typo.json", None)
+    assert "unknown parameter search.'max_pases'" in controls.message.content
+    assert not controls.load_json(b"{", "broken.json", None)
+    assert "not valid JSON" in controls.message.content
+    assert holder.params.search.max_passes == 4
+    controls.load(TrackerParams(), "defaults")
+    assert holder.params == TrackerParams() and controls.controls["search.max_passes"].value == 3
+
+
+# --- session ----------------------------------------------------------------------------
+
+
+def test_session_tracks_every_frame_in_the_background(tracked: Session) -> None:
+    items = tracked.store.items()
+    assert [s.result.index for s in items] == list(range(N_FRAMES))
+    assert items[0].result.status == "started"
+    assert all(s.result.status == "tracking" for s in items[1:])
+    gt = tracked.recording.frame(3).gt_joints
+    assert np.nanmean(np.linalg.norm(items[3].result.joints - gt, axis=1)) < 0.25
+
+
+def test_retracking_resumes_from_the_stored_frame_with_new_parameters(tracked: Session) -> None:
+    session = copied_session(tracked, start=True)
+    try:
+        before = session.store.items()
+        assert session.tracker_params() is None  # everything tracked: no tracker was needed
+        new = tracked.params.replace_path("search.max_passes", 2)
+        session.set_params(new)
+        session.retrack_from(3)
+        assert len(session.store) == 3
+        assert session.wait_for(N_FRAMES, 120), session.error
+        after = session.store.items()
+        assert all(a is b for a, b in zip(after[:3], before[:3], strict=True))  # kept as they were
+        assert all(s.params.search.max_passes == 2 for s in after[3:]) and session.tracker_params() == new
+        assert after[3].result.status == "tracking"  # resumed from frame 2, not started afresh
+        assert np.linalg.norm(after[3].result.state[:3] - before[2].result.state[:3]) < 0.2
+    finally:
+        session.close()
+
+
+# --- layers, debugger, exports -------------------------------------------------------------
+
+
+def test_detections_are_read_from_what_a_result_carries(server, tracked: Session) -> None:
+    stored = tracked.store.get(2)
+    result = copy.copy(stored.result)
+
+    class Found:
+        label, score, status = "hand", 0.7, "pruned"
+        position = (0.3, 0.1, 3.0)
+        path = None
+
+    result.detections = [
+        {"label": "head", "position": [0.0, -0.6, 3.3], "score": 0.9, "accepted": True,
+         "path": [[0.0, 0.0, 3.3], [0.0, -0.3, 3.3], [0.0, -0.6, 3.3]]},
+        Found(),
+    ]  # fmt: skip
+    dets = detections_of(result)
+    assert [(d.label, d.status) for d in dets] == [("head", "accepted"), ("hand", "pruned")]
+    bare = {"label": "foot", "position": (0.0, 0.0, 3.0), "score": 1.0}  # as tracker.detect gives them
+    plain = detections_of(type("R", (), {"detections": [bare]}))
+    assert plain[0].status == "detected" and plain[0].path is None
+    assert detections_of(stored.result) == []
+    scene = SceneLayers(server, tracked.recording.intrinsics, MeshCache(fine=False))
+    options = DrawOptions(visible={layer: True for layer in LAYERS})
+    scene.draw(tracked.recording.frame(2), Stored(result, stored.seconds, stored.params), options)
+    assert scene.detections.visible and scene.detections.batched_positions.shape == (2, 3)
+    assert tuple(scene.detections.batched_colors[0]) == colours.CLASS_COLOURS["head"]
+    assert [label.text for label in scene._labels] == ["head 0.90 accepted", "hand 0.70 pruned"]
+    assert scene.paths.visible and scene.paths.points.shape == (2, 2, 3)
+    scene.draw(tracked.recording.frame(2), stored, options)  # a result without detections
+    assert not scene.detections.visible and not any(label.visible for label in scene._labels)
+
+
+def test_debugger_steps_through_stored_frames(server, tracked: Session, tmp_path: Path) -> None:
+    debugger = Debugger(server, copied_session(tracked), static_dir=tmp_path, fine_mesh=False, autoplay=False)
+    try:
+        assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 0)
+        bones0 = np.array([b.wxyz for b in debugger.scene.mesh.bones])
+        debugger.step(1)
+        assert wait_until(lambda: debugger._drawn[1] == 1)
+        bones1 = np.array([b.wxyz for b in debugger.scene.mesh.bones])
+        assert np.abs(bones1 - bones0).max() > 1e-3
+        assert debugger.frame_slider.value == 1 and "**frame 1** of 6" in debugger.panels.frame_text.content
+        debugger.step(-5)
+        assert debugger.frame_index == 0  # clamped at the first frame
+        debugger.set_playing(True)
+        assert wait_until(lambda: debugger.frame_index == 3, 10)  # playback runs through stored frames
+        assert "hypotheses/frame" in debugger.stats_line()
+        replay = debugger.export_replay()
+        assert replay.parent == tmp_path and "__VISER_EMBED_DATA__" in replay.read_text()
+
+        empty = tmp_path / "empty.npz"  # a wall and nobody: tracked fast, nothing to fit
+        save_recording(empty, np.full((3, 144, 176), 3000, np.uint16), tracked.recording.intrinsics,
+                       np.arange(3) / 25.0, {"sensor": "test", "fps": 25.0, "source": "test"})  # fmt: skip
+        debugger.open_recording(load_recording(empty))
+        assert debugger.frame_slider.max == 2 and debugger.recording_dropdown.value == str(empty)
+        assert debugger.session.wait_for(3, 60), debugger.session.error
+        debugger.seek(1)
+        assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 1)
+        assert debugger.session.store.get(1).result.status == "no_subject"
+        assert not debugger.scene.mesh.visible and not debugger.scene.hypotheses.visible
+        assert debugger.scene.cloud.visible and len(debugger.scene.cloud.points) == 144 * 176
+    finally:
+        debugger.close()
+
+
+def test_exports_have_one_row_per_frame(tracked: Session, tmp_path: Path) -> None:
+    store = ResultStore(N_FRAMES)
+    for stored in tracked.store.items()[:-1]:  # the last frame not tracked yet
+        store.put(stored)
+    csv_path, npz_path = write_tracks(store, tracked.recording, tracked.params, tmp_path, "tiny")
+    result = load_result(npz_path)
+    assert len(result) == N_FRAMES and result.joint_names == tracked.store.get(0).result.joint_names
+    assert np.isfinite(result.joints[:-1]).all() and np.isnan(result.joints[-1]).all()
+    assert list(result.extras["status"]) == ["started"] + ["tracking"] * 4 + ["untracked"]
+    assert TrackerParams.from_json(result.params) == tracked.params
+    lines = csv_path.read_text().splitlines()
+    assert len(lines) == N_FRAMES + 1 and lines[0].startswith("frame,time_s,status,head_x,head_y,head_z")
+    assert lines[-1].endswith("untracked" + "," * 48)
+    row = lines[1].split(",")
+    assert np.allclose([float(v) for v in row[3:6]], result.joints[0, 0], atol=1e-5)
+    assert joints_csv(track_result(store, tracked.recording, tracked.params), tracked.recording) == "\n".join(
+        lines
+    ) + "\n"
+
+
+def test_colour_maps_show_the_sign_of_the_residual() -> None:
+    c = colours.residual_colours(np.array([-0.1, 0.0, 0.1, np.nan], np.float32), 0.1)
+    assert c[0, 2] > 200 > c[0, 0]  # body in front of the measurement: blue
+    assert (c[1] > 220).all()  # explained: white
+    assert c[2, 0] > 200 > c[2, 2]  # body behind or missing: red
+    assert (c[3] == 110).all()
+    ramp = colours.score_colours(np.array([-5.0, -1.0, -3.0]))
+    assert tuple(ramp[1]) == tuple(colours.ramp(np.ones(1))[0])  # best score at the top of the ramp
+
+
+def test_command_line_refuses_a_missing_recording(capsys) -> None:
+    assert main(["/nonexistent/rec.npz"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:") and "/nonexistent/rec.npz" in err[0]

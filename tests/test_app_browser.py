@@ -1,0 +1,236 @@
+"""The web debugger in real headless Chromium (Playwright): page, scene nodes, controls, picture.
+
+Chromium draws WebGL in software here (SwiftShader) and its main thread is busy rendering, so
+buttons are pressed from the keyboard (focus, Enter) rather than with synthetic mouse clicks,
+which Playwright cannot deliver reliably to a page that never idles. The run also writes the
+README's screenshot of the debugger mid-tracking to static/debugger.png.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+from PIL import Image
+
+from app.bench import CHROMIUM, CHROMIUM_ARGS, FAST, free_port, save_first_frames
+from app.debugger import Debugger
+from app.session import Session
+from tracker.params import TrackerParams
+from tracker.recording import load_recording
+
+pytestmark = pytest.mark.browser
+
+REPO = Path(__file__).resolve().parents[1]
+WALK = REPO / "recordings" / "walk.npz"
+
+LAYER_NODES = ("/world/cloud", "/world/body/mesh", "/world/hypotheses", "/world/detections")
+SCREENSHOT = REPO / "static" / "debugger.png"
+MESH_KEY = "\u0000/world/body/mesh"
+POLL = 100  # ms: poll on a timer, not on animation frames, which a software-rendered page draws few of
+SMALL = {"width": 960, "height": 640}  # pages render in software: small, except for the screenshot
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.fail(f"Chromium is not installed at {CHROMIUM}: run `bash scripts/setup.sh` to install it")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+        context = p.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
+            viewport=SMALL,
+        )  # fmt: skip
+        context.set_default_timeout(60_000)
+        yield context
+        context.close()
+
+
+def open_page(browser, url: str):
+    page = browser.new_page()
+    page.goto(url)
+    page.wait_for_function("window.__viserSceneTree !== undefined", polling=POLL)
+    return page
+
+
+def wait_until(condition, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+def wait_for_nodes(page, names: tuple[str, ...]) -> list[str]:
+    page.wait_for_function(
+        "names => names.every(n => n in window.__viserSceneTree.getState())", arg=list(names), polling=POLL
+    )
+    return page.evaluate("Object.keys(window.__viserSceneTree.getState())")
+
+
+def test_demo_command_serves_the_page(browser, tmp_path: Path) -> None:
+    recording = save_first_frames(load_recording(WALK), 3, tmp_path / "walk3.npz")
+    params = tmp_path / "fast.json"
+    params.write_text(json.dumps(FAST))
+    port = free_port()
+    command = [sys.executable, "-m", "app", str(recording), "--port", str(port), "--params", str(params),
+               "--coarse-mesh", "--paused", "--out-dir", str(tmp_path)]  # fmt: skip
+    proc = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: queue.Queue[str] = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True).start()
+    try:
+        url = None
+        deadline = time.monotonic() + 120
+        while url is None and time.monotonic() < deadline:
+            try:
+                line = lines.get(timeout=1.0)
+            except queue.Empty:
+                assert proc.poll() is None, "the demo command exited"
+                continue
+            if line.startswith("serving "):
+                url = line.split(" at ")[-1].strip()
+        assert url == f"http://127.0.0.1:{port}"
+        page = open_page(browser, url)
+        wait_for_nodes(page, LAYER_NODES)
+        page.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    """An in-process debugger on the bundled walk, paused on frame 0, tracking in the background
+    all along the tests (so the screenshot shows it mid-tracking)."""
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    session = Session(load_recording(WALK), TrackerParams.from_dict(FAST))
+    debugger = Debugger(server, session, static_dir=tmp_path_factory.mktemp("static"), fine_mesh=False,
+                        autoplay=False)  # fmt: skip
+    assert session.wait_for(2, 240), session.error
+    yield debugger, f"http://127.0.0.1:{server.get_port()}"
+    debugger.close()
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def page(browser, live):
+    page = open_page(browser, live[1])
+    yield page
+    page.close()
+
+
+def press(page, button: str) -> None:
+    """Press a GUI button the way a keyboard user does."""
+    target = page.get_by_role("button", name=button, exact=True)
+    target.focus()
+    page.keyboard.press("Enter")
+
+
+def open_folder(page, title: str) -> None:
+    page.get_by_text(title, exact=True).dispatch_event("click")
+
+
+def bone_poses(page) -> list:
+    return page.evaluate(f"window.__viserMutable.skinnedMeshState[{json.dumps(MESH_KEY)}]?.poses ?? null")
+
+
+def test_scene_tree_holds_the_layers(page) -> None:
+    names = wait_for_nodes(page, LAYER_NODES)
+    assert {"/world/skeleton/joints", "/world/truth/joints", "/world/camera", "/world/floor"} <= set(names)
+
+
+def test_tabs_share_the_session_and_closing_one_changes_nothing(browser, page, live) -> None:
+    debugger, url = live
+    debugger.seek(2)
+    other = open_page(browser, url)
+    other.get_by_text("frame 2", exact=True).wait_for()
+    other.close()
+    page.bring_to_front()  # viser applies updates on animation frames, which hidden tabs do not draw
+    page.get_by_text("frame 2", exact=True).wait_for()
+    debugger.seek(0)
+    page.get_by_text("frame 0", exact=True).wait_for()  # the first tab is still served
+    assert debugger.session.error is None and not debugger.session.finished
+
+
+def test_step_advances_the_frame_and_moves_the_bones(page, live) -> None:
+    debugger, _ = live
+    page.get_by_text("frame 0", exact=True).wait_for()
+    page.wait_for_function(
+        f"window.__viserMutable.skinnedMeshState[{json.dumps(MESH_KEY)}] !== undefined", polling=POLL
+    )
+    before = bone_poses(page)
+    press(page, "Step")
+    page.get_by_text("frame 1", exact=True).wait_for()
+    assert debugger.frame_index == 1
+    page.wait_for_function(
+        "([key, before]) => JSON.stringify(window.__viserMutable.skinnedMeshState[key].poses) !== before",
+        arg=[MESH_KEY, json.dumps(before)], polling=POLL,
+    )
+    after = bone_poses(page)
+    moved = [np.abs(np.subtract(a["wxyz"], b["wxyz"])).max() for a, b in zip(after, before, strict=True)]
+    assert len(after) == 18 and max(moved) > 1e-3
+
+
+def test_parameter_slider_changes_the_tracker(page, live) -> None:
+    debugger, _ = live
+    open_folder(page, "Parameters")
+    open_folder(page, "search")
+    slider_id = page.locator("label", has_text="max_passes").first.get_attribute("for")
+    thumb = page.locator(f"[id='{slider_id}'] [role=slider]")
+    assert thumb.get_attribute("aria-valuenow") == "1"
+    thumb.focus()
+    page.keyboard.press("ArrowRight")
+    assert wait_until(lambda: debugger.session.params.search.max_passes == 2, 30)
+    tracker = debugger.session.tracker_params
+    assert wait_until(lambda: tracker() is not None and tracker().search.max_passes == 2, 120)
+
+
+def test_screenshot_shows_the_body(page, live) -> None:
+    debugger, _ = live
+    for close in page.locator(".mantine-Notification-closeButton").all():
+        close.dispatch_event("click")  # the "software WebGL" warning would cover the scene
+    if page.get_by_text("max_passes", exact=True).count():
+        open_folder(page, "Parameters")  # folded again, so the picture shows playback and layers
+    debugger.opacity_slider.value = 0.7  # the skeleton and the hypotheses show through the body
+    page.set_viewport_size({"width": 1400, "height": 900})
+    page.wait_for_function(
+        "key => window.__viserSceneTree.getState()[key]?.visibility !== false", arg="/world/body/mesh",
+        polling=POLL,
+    )
+    time.sleep(2.0)  # a few frames of software rendering
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT))
+    with_body = np.asarray(Image.open(SCREENSHOT).convert("RGB"), np.int16)
+    debugger.layer_boxes["body mesh"].value = False
+    try:
+        page.wait_for_function(
+            "key => window.__viserSceneTree.getState()[key]?.visibility === false", arg="/world/body/mesh",
+            polling=POLL,
+        )
+        time.sleep(2.0)
+        without = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), np.int16)
+    finally:
+        debugger.layer_boxes["body mesh"].value = True
+    assert with_body.std() > 20  # not blank
+    # The 3-D view between the side panel (its images end near its right edge) and the controls;
+    # the panels themselves change as tracking goes on.
+    images = page.locator("img").first.bounding_box()
+    controls = page.get_by_text("Connected", exact=True).bounding_box()
+    left, right = int(images["x"] + images["width"] + 20), int(controls["x"] - 20)
+    body = np.abs(with_body - without).max(axis=2)[:, left:right] > 40
+    assert body.mean() > 0.005, "the body mesh changes less than 0.5% of the 3-D view"
+    rows, _ = np.nonzero(body)
+    assert rows.max() - rows.min() > 100  # a person's height, not a speck
