@@ -1,4 +1,4 @@
-"""Command line: `python -m tracker {track,evaluate,generate,info,bench} ...`.
+"""Command line: `python -m tracker {track,evaluate,detect,generate,info,bench} ...`.
 
 Errors a user can cause end as one sentence on stderr and exit status 2.
 """
@@ -76,6 +76,28 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     print(run_evaluate(args.result, args.recording, args.json))
 
 
+def _cmd_detect(args: argparse.Namespace) -> None:
+    from tracker.detect import DetectorError, detect_recording, load_detector
+    from tracker.recording import load_recording
+
+    rec = load_recording(args.recording)
+    try:
+        model = load_detector()
+    except DetectorError as exc:
+        raise UserError(str(exc)) from None
+    out = detect_recording(rec, model)
+    if args.json:
+        print(json.dumps(out))
+        return
+    for i, dets in enumerate(out["frames"]):
+        found = ", ".join(
+            f"{d['label']} {d['score']:.2f} at ({d['position'][0]:+.2f}, {d['position'][1]:+.2f}, "
+            f"{d['position'][2]:.2f}) m"
+            for d in dets
+        )
+        print(f"frame {i}: {found or 'nothing'}")
+
+
 def _cmd_info(args: argparse.Namespace) -> None:
     from tracker.recording import load_recording
 
@@ -135,6 +157,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("recording")
     ev.add_argument("--json", action="store_true", help="one JSON object instead of a table")
     ev.set_defaults(func=_cmd_evaluate)
+
+    det = sub.add_parser("detect", help="head/hand/foot detections per frame")
+    det.add_argument("recording")
+    det.add_argument("--json", action="store_true", help="one JSON object (the contract's form)")
+    det.set_defaults(func=_cmd_detect)
 
     info = sub.add_parser("info", help="check recordings and print what they hold")
     info.add_argument("recordings", nargs="+")

@@ -18,8 +18,11 @@ The discriminative half of Ganapathi et al. (CVPR 2010), after Plagemann et al. 
    large, and a few global numbers: geodesic distance, height above the centre along the floor
    normal, and so on (`GLOBAL_FEATURES`).
 3. Classification (`Detector`). OpenCV random trees (`cv2.ml.RTrees`, `models/detector.yml.gz`,
-   made by `python -m tracker.detect_train`) vote none / head / hand / foot; a score is the share
-   of trees voting for the label. Per frame at most one head, two hands and two feet are kept.
+   made by `python -m tracker.detect_train`) vote none / head / hand / foot with balanced class
+   priors; an extremum takes the part with most votes and is kept if that part's share of the
+   votes (its score) reaches the part's `min_score` (in `detector.json`, chosen by
+   leave-clips-out cross-validation in training). Per frame at most one head, two hands and two
+   feet are kept, the best first.
 
 `detect_frame` runs all three on one frame, `detect_recording` on a recording (the
 `python -m tracker detect --json` form of shared/CONTRACT.md), and `evaluate_detector` scores
@@ -66,15 +69,13 @@ GLOBAL_FEATURES: tuple[str, ...] = (
     "rank",  # 0 for the first extremum
     "euclid_m",  # 3-D distance from the centre
     "height_m",  # height above the centre along "up" (floor normal, else the camera's up)
-    "height_frac",  # the same over the subject's extent along up
     "lateral_m",  # distance from the centre across "up"
     "depth_m",  # depth relative to the centre (negative: nearer the camera)
     "dir_up",  # 3-D direction from the orientation base to the tip, along up
     "dir_depth",  # ... along the optical axis
-    "top_m",  # the subject's highest point above the centre
-    "bottom_m",  # ... lowest point below it
+    "border_m",  # distance from the tip to the image border at its depth, up to 0.5 m
 )
-FEATURE_VERSION = 1
+FEATURE_VERSION = 3
 N_FEATURES = PATCH_CELLS**2 + CONTEXT_CELLS**2 + len(GLOBAL_FEATURES)
 
 PART_RADIUS_M = 0.15
@@ -94,14 +95,21 @@ class AgexParams:
         orientation_length_m: geodesic length walked back from a tip to set its orientation.
         min_geodesic_m: an extremum closer than this to the sources ends the search.
         min_nodes: fewer graph pixels than this give no extrema.
+        median_px: median filter (3 or 5 px, 1 for none) on the graph's depth: time-of-flight
+            noise of 3-4 cm at 3.5 m would otherwise cut a quarter of the edges.
+        floor_clearance_m: with a floor plane, graph pixels lower than this above it are left
+            out: the floor's noisy fringe stays joined to the feet and would pull their
+            extrema away from the foot.
     """
 
-    n_points: int = 7
+    n_points: int = 8
     target_pitch_m: float = 0.015
     edge_jump_m: float = 0.06
     orientation_length_m: float = 0.12
     min_geodesic_m: float = 0.08
     min_nodes: int = 40
+    median_px: int = 5
+    floor_clearance_m: float = 0.08
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,9 +134,10 @@ class AgexResult:
     extrema: tuple[Extremum, ...]
     centre: np.ndarray | None  # (3,) the source of the first Dijkstra run
     up: np.ndarray  # (3,) unit "up" in the camera frame
-    top_m: float  # highest subject point above the centre, along up
-    bottom_m: float  # lowest subject point below the centre (positive)
     step: int  # subsampling factor used
+    depth: np.ndarray | None = None  # the graph's (subsampled, smoothed) subject depth
+    intrinsics: Intrinsics | None = None  # ... and its camera
+    full_intrinsics: Intrinsics | None = None  # the camera of the full image
 
 
 @dataclass(frozen=True)
@@ -157,22 +166,22 @@ class Detection:
 # 1. AGEX
 
 
-def _up_vector(pre: Preprocessed | None) -> np.ndarray:
-    if pre is not None and pre.floor_plane is not None:
-        n = np.asarray(pre.floor_plane[:3], dtype=np.float64)
-        return n / np.linalg.norm(n)
-    return np.array([0.0, -1.0, 0.0])
-
-
 def agex(
     subject_depth: np.ndarray,
     intrinsics: Intrinsics,
     params: AgexParams = AgexParams(),
-    up: np.ndarray | None = None,
+    floor: np.ndarray | None = None,
 ) -> AgexResult:
-    """Geodesic extrema of the subject (`subject_depth`: (H, W) metres, 0 off the subject)."""
-    up = np.array([0.0, -1.0, 0.0]) if up is None else np.asarray(up, dtype=np.float64)
-    empty = AgexResult((), None, up, 0.0, 0.0, 1)
+    """Geodesic extrema of the subject (`subject_depth`: (H, W) metres, 0 off the subject).
+
+    `floor` (the (4,) plane of `Preprocessed.floor_plane`, normal up) sets "up" and lets the
+    graph leave out the floor's noisy fringe around the feet; without it up is the camera's -y.
+    """
+    if floor is None:
+        up = np.array([0.0, -1.0, 0.0])
+    else:
+        up = np.asarray(floor[:3], dtype=np.float64) / np.linalg.norm(floor[:3])
+    empty = AgexResult((), None, up, 1)
     depth = np.asarray(subject_depth, dtype=np.float32)
     k = intrinsics
     full_mask = depth > 0
@@ -182,16 +191,22 @@ def agex(
     pitch = float(np.median(depth[full_mask])) / math.sqrt(k.fx * k.fy)
     step = max(1, int(math.floor(params.target_pitch_m / pitch + 0.5)))
     off = step // 2
-    z = depth[off::step, off::step]
-    mask = z > 0
-    n = int(np.count_nonzero(mask))
-    if n < params.min_nodes:
-        return AgexResult((), None, up, 0.0, 0.0, step)
+    mask = depth[off::step, off::step] > 0
+    if np.count_nonzero(mask) < params.min_nodes:
+        return AgexResult((), None, up, step)
+    z = _smoothed(depth[off::step, off::step], mask, params.median_px)
     ray_x, ray_y = k.pixel_rays()
     rx = ray_x[off::step][: z.shape[1]]
     ry = ray_y[off::step][: z.shape[0]]
     xs = z * rx[None, :]
     ys = z * ry[:, None]
+    if floor is not None and params.floor_clearance_m > 0:
+        na, nb, nc, nd = (float(v) for v in floor)
+        mask &= xs * na + ys * nb + z * nc + nd >= params.floor_clearance_m
+        z = np.where(mask, z, np.float32(0))
+    n = int(np.count_nonzero(mask))
+    if n < params.min_nodes:
+        return AgexResult((), None, up, step)
     index = np.full(z.shape, -1, np.int64)
     index[mask] = np.arange(n)
     rows_img, cols_img = np.nonzero(mask)
@@ -217,13 +232,11 @@ def agex(
     _, piece = connected_components(graph, directed=False)
     main = piece == np.argmax(np.bincount(piece))
     if np.count_nonzero(main) < params.min_nodes:
-        return AgexResult((), None, up, 0.0, 0.0, step)
+        return AgexResult((), None, up, step)
     main_idx = np.flatnonzero(main)
     centroid = pts[main].mean(axis=0)
     centre_node = int(main_idx[np.argmin(np.sum((pts[main] - centroid) ** 2, axis=1))])
     centre = pts[centre_node]
-    heights = (pts[main] - centre) @ up
-    top, bottom = float(heights.max()), float(-heights.min())
 
     dist, pred = dijkstra(graph, directed=False, indices=centre_node, return_predecessors=True)
     from_centre = dist.copy()
@@ -261,7 +274,24 @@ def agex(
         better = new_dist < dist
         dist[better] = new_dist[better]
         pred[better] = new_pred[better]
-    return AgexResult(tuple(extrema), centre, up, top, bottom, step)
+    small = Intrinsics(
+        k.fx / step, k.fy / step, (k.cx - off) / step, (k.cy - off) / step, z.shape[1], z.shape[0]
+    )
+    return AgexResult(tuple(extrema), centre, up, step, z, small, k)
+
+
+def _smoothed(z: np.ndarray, mask: np.ndarray, ksize: int) -> np.ndarray:
+    """Median-filtered depth on `mask` (0 elsewhere); pixels off the mask take their nearest
+    mask pixel's depth first, so the silhouette neither shrinks nor bends toward 0."""
+    if ksize <= 1:
+        return np.where(mask, z, np.float32(0))
+    _, nearest = cv2.distanceTransformWithLabels(
+        (~mask).view(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    rows, cols = np.nonzero(mask)  # labels number the zero pixels in row-major order, from 1
+    filled = z[rows, cols][nearest - 1]
+    out = cv2.medianBlur(np.ascontiguousarray(filled, dtype=np.float32), ksize)
+    return np.where(mask, out, np.float32(0))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,14 +330,23 @@ def _patch(
     return rel.astype(np.float32).ravel()
 
 
-def extremum_features(subject_depth: np.ndarray, k: Intrinsics, result: AgexResult) -> np.ndarray:
-    """(len(result.extrema), N_FEATURES) float32 classifier input."""
+def _border_distance(pixel: tuple[int, int], k: Intrinsics, z: float) -> float:
+    """Metres (at depth z) from a pixel to the nearest image border, at most 0.5: a body cut by
+    the border ends there too, which looks like a tip."""
+    u, v = pixel
+    px = min(u + 0.5, k.width - 0.5 - u, v + 0.5, k.height - 0.5 - v) / math.sqrt(k.fx * k.fy)
+    return min(0.5, max(0.0, px * z))
+
+
+def extremum_features(result: AgexResult) -> np.ndarray:
+    """(len(result.extrema), N_FEATURES) float32 classifier input; patches are read from the
+    graph's smoothed depth, so they look alike whatever the sensor's resolution."""
     out = np.zeros((len(result.extrema), N_FEATURES), np.float32)
-    if result.centre is None:
+    if result.centre is None or result.depth is None or result.full_intrinsics is None:
         return out
-    depth = np.asarray(subject_depth, dtype=np.float32)
+    depth, k = result.depth, result.intrinsics
+    k0 = result.full_intrinsics
     up = result.up
-    span = max(result.top_m + result.bottom_m, 1e-3)
     n_local = PATCH_CELLS**2
     n_context = CONTEXT_CELLS**2
     for i, e in enumerate(result.extrema):
@@ -327,13 +366,11 @@ def extremum_features(subject_depth: np.ndarray, k: Intrinsics, result: AgexResu
             e.rank,
             float(np.linalg.norm(offset)),
             height,
-            (height + result.bottom_m) / span,
             float(np.linalg.norm(offset - height * up)),
             float(offset[2]),
             float(direction @ up) / dnorm,
             float(direction[2]) / dnorm,
-            result.top_m,
-            result.bottom_m,
+            _border_distance(e.pixel, k0, float(e.position[2])),
         )
     return out
 
@@ -353,6 +390,9 @@ class Detector:
         self.trees = trees
         self.agex_params = agex_params
         self.meta = meta
+        self.min_score: dict[str, float] = {
+            label: float(meta.get("min_score", {}).get(label, 0.0)) for label in LABELS
+        }
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_MODEL) -> Detector:
@@ -389,14 +429,14 @@ class Detector:
     def detect(self, frame: Frame, pre: Preprocessed) -> list[Detection]:
         """Detections of one preprocessed frame, best first."""
         k = frame.intrinsics
-        result = agex(pre.subject_depth, k, self.agex_params, _up_vector(pre))
+        result = agex(pre.subject_depth, k, self.agex_params, pre.floor_plane)
         if not result.extrema:
             return []
-        probs = self.probabilities(extremum_features(pre.subject_depth, k, result))
-        best = probs.argmax(axis=1)
+        probs = self.probabilities(extremum_features(result))
+        best = 1 + probs[:, 1:].argmax(axis=1)
         found = []
         for e, c, p in zip(result.extrema, best, probs, strict=True):
-            if c == 0:
+            if p[c] <= 0 or p[c] < self.min_score[CLASSES[c]]:
                 continue
             found.append(
                 Detection(
@@ -418,9 +458,8 @@ class Detector:
 
 
 def _meta_path(model_path: Path) -> Path:
-    return model_path.parent / "detector.json" if model_path == DEFAULT_MODEL else Path(
-        str(model_path).removesuffix(".gz").removesuffix(".yml") + ".json"
-    )
+    """The settings file beside a model: detector.yml.gz -> detector.json."""
+    return model_path.with_name(model_path.name.removesuffix(".gz").removesuffix(".yml") + ".json")
 
 
 _CACHE: dict[Path, Detector] = {}
@@ -446,10 +485,11 @@ def detect_frame(
 def detect_recording(
     rec: Recording | Iterable[Frame],
     model: Detector | None = None,
-    params: PreprocessParams = PreprocessParams(),
+    params: PreprocessParams | None = None,
 ) -> dict[str, Any]:
     """Every frame's detections in the contract's JSON form: {"frames": [[{...}, ...], ...]}."""
     model = model or load_detector()
+    params = params or PreprocessParams()
     frames, previous = [], None
     for frame in rec:
         previous = preprocess(frame, params, previous)
@@ -602,12 +642,12 @@ def evaluate_detector(
     out: dict[str, Any] = {}
     for label, s in stats.items():
         out[label] = {
-            "precision": s["tp"] / s["detections"] if s["detections"] else math.nan,
-            "recall": s["visible_found"] / s["visible"] if s["visible"] else math.nan,
-            "detections": s["detections"],
-            "true_positives": s["tp"],
-            "visible": s["visible"],
-            "visible_found": s["visible_found"],
+            "precision": float(s["tp"] / s["detections"]) if s["detections"] else math.nan,
+            "recall": float(s["visible_found"] / s["visible"]) if s["visible"] else math.nan,
+            "detections": int(s["detections"]),
+            "true_positives": int(s["tp"]),
+            "visible": int(s["visible"]),
+            "visible_found": int(s["visible_found"]),
         }
     out["frames"] = n_frames
     return out
