@@ -27,9 +27,18 @@ def up_vector(pre: Preprocessed) -> np.ndarray:
     return np.array([0.0, -1.0, 0.0])
 
 
+def core_points(pre: Preprocessed) -> np.ndarray:
+    """The subject's points near its median, so specks of wall or floor that segmentation let
+    through cannot stretch the height or move the root: within 0.6 m across and in depth."""
+    pts = pre.points.astype(np.float64)
+    centre = np.median(pts, axis=0)
+    near = (np.abs(pts[:, 0] - centre[0]) < 0.6) & (np.abs(pts[:, 2] - centre[2]) < 0.6)
+    return pts[near] if near.sum() >= 20 else pts
+
+
 def estimate_height(pre: Preprocessed) -> float:
     """Standing height of the subject from its points: top of head above the floor."""
-    pts = pre.points.astype(np.float64)
+    pts = core_points(pre)
     up = up_vector(pre)
     if pre.floor_plane is not None:
         plane = np.asarray(pre.floor_plane, dtype=np.float64)
@@ -43,7 +52,7 @@ def estimate_height(pre: Preprocessed) -> float:
 
 def root_candidates(pre: Preprocessed, model: BodyModel, yaws_deg: tuple[float, ...]) -> list[np.ndarray]:
     """Standing states at the subject's position, upright along the floor normal, at each yaw."""
-    pts = pre.points.astype(np.float64)
+    pts = core_points(pre)
     up = up_vector(pre)
     centre = np.median(pts, axis=0)
     # Put the pelvis at hip height above the lowest points, on the body axis behind the surface.

@@ -228,8 +228,12 @@ class Tracker:
                   for start in root_candidates(pre, self.model, (-30.0, 0.0, 30.0))]
         best = max(climbs, key=lambda r: r.score)
         if self._fit_shape:
-            self._fit_shape = False
             best = self._fit_body(pre, lik, best)
+            # Keep the fitted body only once a start explains the view; a failed start (a bad
+            # segmentation, someone crouching) must not fix the body's size for good.
+            _, residual = lik.residual(self.model.skin_matrices(best.state[None])[0])
+            unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
+            self._fit_shape = unexplained > self.params.init.lost_fraction
         return best
 
     def _fit_body(self, pre: Preprocessed, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
