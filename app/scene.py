@@ -69,10 +69,9 @@ class Detection:
 
 
 def detections_of(result: Any) -> list[Detection]:
-    """The detections a FrameResult carries, read tolerantly: FrameResult has no `detections` yet,
-    so any sequence of objects or dicts with label, position and score (tracker.detect.Detection
-    has them), and optionally a status or accepted/pruned flags and a path, is understood; none
-    gives an empty list."""
+    """The detections a FrameResult carries, read tolerantly: any sequence of objects or dicts with
+    label, position and score (tracker.detect.Detection has them), and optionally a status or
+    accepted/pruned flags and a path; none gives an empty list."""
     out = []
     for d in getattr(result, "detections", None) or ():
         def get(key: str, d: Any = d) -> Any:

@@ -184,7 +184,9 @@ def test_detections_are_read_from_what_a_result_carries(server, tracked: Session
     bare = {"label": "foot", "position": (0.0, 0.0, 3.0), "score": 1.0}  # as tracker.detect gives them
     plain = detections_of(type("R", (), {"detections": [bare]}))
     assert plain[0].status == "detected" and plain[0].path is None
-    assert detections_of(stored.result) == []
+    real = detections_of(stored.result)  # the tracker's own, not yet judged by association
+    assert real and {d.label for d in real} <= {"head", "hand", "foot"}
+    assert {d.status for d in real} == {"detected"}
     scene = SceneLayers(server, tracked.recording.intrinsics, MeshCache(fine=False))
     options = DrawOptions(visible={layer: True for layer in LAYERS})
     scene.draw(tracked.recording.frame(2), Stored(result, stored.seconds, stored.params), options)
@@ -192,7 +194,9 @@ def test_detections_are_read_from_what_a_result_carries(server, tracked: Session
     assert tuple(scene.detections.batched_colors[0]) == colours.CLASS_COLOURS["head"]
     assert [label.text for label in scene._labels] == ["head 0.90 accepted", "hand 0.70 pruned"]
     assert scene.paths.visible and scene.paths.points.shape == (2, 2, 3)
-    scene.draw(tracked.recording.frame(2), stored, options)  # a result without detections
+    empty = copy.copy(stored.result)
+    empty.detections = []
+    scene.draw(tracked.recording.frame(2), Stored(empty, stored.seconds, stored.params), options)
     assert not scene.detections.visible and not any(label.visible for label in scene._labels)
 
 

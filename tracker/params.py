@@ -80,6 +80,7 @@ class TrackerParams:
     dynamics: DynamicsParams = field(default_factory=DynamicsParams)
     search: SearchParams = field(default_factory=SearchParams)
     init: InitParams = field(default_factory=InitParams)
+    detect: bool = param(True, help="detect head, hands and feet each frame (shown, not yet used)")
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")
 

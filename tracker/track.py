@@ -13,7 +13,7 @@ from tracker.recording import Recording
 from tracker.results import TrackResult
 from tracker.tracker import FrameResult, Tracker
 
-STAGES = ("preprocess", "search", "finish")  # FrameResult.timings keys kept per frame
+STAGES = ("preprocess", "detect", "search", "finish")  # FrameResult.timings keys kept per frame
 
 
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:

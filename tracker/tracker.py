@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracker.body import JOINT_NAMES, N_DOF, BodyModel
+from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
@@ -53,6 +54,7 @@ class FrameResult:
     residual: np.ndarray | None  # (H, W) see DepthLikelihood.residual
     preprocessed: Preprocessed
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    detections: list[Detection] = field(default_factory=list)  # head/hand/foot, best first
     joint_names: tuple[str, ...] = JOINT_NAMES
 
     @property
@@ -115,6 +117,7 @@ class Tracker:
         if int(pre.subject_mask.sum()) < self.params.init.min_subject_px:
             self.reset()
             return self._empty(frame, pre, timings)
+        detections = self._detect(frame, pre, timings)
         lik = self._likelihood(frame)
         lik.set_frame(pre.subject_depth)
         status = "tracking"
@@ -175,9 +178,22 @@ class Tracker:
             residual=residual,
             preprocessed=pre,
             timings=timings,
+            detections=detections,
         )
 
     # --- parts ------------------------------------------------------------------------
+
+    def _detect(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> list[Detection]:
+        """Head/hand/foot detections for the debugger; evidence propagation will use them."""
+        if not self.params.detect:
+            return []
+        t = time.perf_counter()
+        try:
+            found = detect_frame(frame, pre)
+        except DetectorError:
+            found = []  # a missing model file must not stop tracking; `detect` reports it
+        timings["detect"] = time.perf_counter() - t
+        return found
 
     def _likelihood(self, frame: Frame) -> DepthLikelihood:
         intr = frame.intrinsics
