@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from npz_helpers import LeavesAMark
 
 from tracker.evaluate import EvaluationError, evaluate, format_report, run_evaluate
 from tracker.recording import JOINT_NAMES, Intrinsics, gt_in_vocabulary, load_recording, save_recording
@@ -309,19 +310,9 @@ def test_truncated_result_is_reported_as_damaged(tmp_path: Path) -> None:
         load_result(path)
 
 
-class _LeavesAMark:
-    """Unpickling this creates a file: proof, if it ever exists, that the loader unpickled."""
-
-    def __init__(self, mark: Path) -> None:
-        self.mark = mark
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (Path.touch, (self.mark,))
-
-
 def test_pickled_result_arrays_are_refused_without_unpickling(tmp_path: Path) -> None:
     mark = tmp_path / "unpickled"
-    path = write_raw(tmp_path / "evil.npz", params=np.array([_LeavesAMark(mark)], dtype=object))
+    path = write_raw(tmp_path / "evil.npz", params=np.array([LeavesAMark(mark)], dtype=object))
     with pytest.raises(ResultError, match="'params' as a pickled"):
         load_result(path)
     assert not mark.exists()

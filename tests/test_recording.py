@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from npz_helpers import LeavesAMark
 
 from tracker.recording import (
     JOINT_NAMES,
@@ -200,20 +201,10 @@ def test_missing_file_folder_and_foreign_files(tmp_path: Path) -> None:
         load_recording(single)
 
 
-class _LeavesAMark:
-    """Unpickling this creates a file: proof, if it ever exists, that the loader unpickled."""
-
-    def __init__(self, mark: Path) -> None:
-        self.mark = mark
-
-    def __reduce__(self) -> tuple[Any, ...]:
-        return (Path.touch, (self.mark,))
-
-
 def test_pickled_arrays_are_refused_without_unpickling(tmp_path: Path) -> None:
     mark = tmp_path / "unpickled"
-    path = write_raw(tmp_path / "evil.npz", meta=np.array([_LeavesAMark(mark)], dtype=object))
-    assert b"touch" in pickle.dumps(_LeavesAMark(mark))  # the payload really would run
+    path = write_raw(tmp_path / "evil.npz", meta=np.array([LeavesAMark(mark)], dtype=object))
+    assert b"touch" in pickle.dumps(LeavesAMark(mark))  # the payload really would run
     with pytest.raises(RecordingError, match="pickle") as info:
         load_recording(path)
     assert "'meta'" in str(info.value)
