@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import copy
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import viser
+from helpers import wait_until
 
 from app import colours
 from app.__main__ import main
@@ -46,15 +46,6 @@ def tracked(tmp_path_factory) -> Session:
     assert session.wait_for(N_FRAMES, 300), session.error
     yield session
     session.close()
-
-
-def wait_until(condition, timeout: float = 60.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 # --- parameter controls -----------------------------------------------------------------

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
+from helpers import wait_until
 from PIL import Image
 
 from app.bench import CHROMIUM, CHROMIUM_ARGS, FAST, free_port, save_first_frames
@@ -63,15 +64,6 @@ def open_page(browser, url: str):
     page.goto(url)
     page.wait_for_function("window.__viserSceneTree !== undefined", polling=POLL)
     return page
-
-
-def wait_until(condition, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 def wait_for_nodes(page, names: tuple[str, ...]) -> list[str]:

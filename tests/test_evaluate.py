@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from npz_helpers import LeavesAMark
+from helpers import LeavesAMark
 
 from tracker.evaluate import EvaluationError, evaluate, format_report, run_evaluate
 from tracker.recording import JOINT_NAMES, Intrinsics, gt_in_vocabulary, load_recording, save_recording

@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import LeavesAMark
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from npz_helpers import LeavesAMark
 
 from tracker.recording import (
     JOINT_NAMES,

@@ -137,9 +137,10 @@ class Tracker:
         t2 = time.perf_counter()
         best = result.state
         skin = self.model.skin_matrices(best[None])
-        err = float(lik.errors(skin)[0])
-        loglik = -err / self.params.likelihood.scale_m
+        # The search already scored the best pose: split its objective instead of rendering again.
         lp = float(prior_fn(best[None])[0]) if prior_fn is not None else 0.0
+        loglik = result.score - lp
+        err = -loglik * self.params.likelihood.scale_m
         mean_err = lik.mean_pixel_error(err)
         rendered, residual = lik.residual(skin[0])
         unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
