@@ -11,6 +11,7 @@ from tracker.body import N_DOF
 from tracker.params import TrackerParams
 from tracker.recording import Recording
 from tracker.results import TrackResult
+from tracker.shape import BodyShape
 from tracker.tracker import FrameResult, Tracker
 
 STAGES = ("preprocess", "detect", "search", "finish")  # FrameResult.timings keys kept per frame
@@ -42,19 +43,25 @@ def track_recording(
     hypotheses = np.zeros(n, np.int32)
     status = np.empty(n, dtype="<U10")
     stages = {k: np.zeros(n) for k in STAGES}
+    shape = None
     for i, (r, dt) in enumerate(track_frames(recording, params)):
         joints[i], state[i], loglik[i], seconds[i] = r.joints, r.state, r.log_likelihood, dt
         hypotheses[i], status[i] = r.n_hypotheses, r.status
         for k in STAGES:
             stages[k][i] = r.timings.get(k, 0.0)
+        if r.has_estimate:
+            shape = r.shape
         if on_frame is not None:
             on_frame(r, dt)
+    # The body the estimates were made with (the automatic start fits it), for exporters that
+    # rebuild the skeleton; the default body when the tracker never had an estimate.
+    body = (shape or BodyShape()).to_json()
     return TrackResult(
         joints=joints,
         frame_seconds=seconds,
         state=state,
         log_likelihood=loglik,
         params=params.to_json(),
-        extras={"hypotheses": hypotheses, "status": status,
+        extras={"hypotheses": hypotheses, "status": status, "body_shape": np.array(body),
                 **{f"seconds_{k}": v for k, v in stages.items()}},
     )
