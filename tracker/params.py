@@ -60,6 +60,27 @@ class SearchParams:
 
 
 @dataclass(frozen=True)
+class EvidenceParams:
+    """Detections brought into the pose: prune the explained, propagate the rest with the
+    unscented transform, climb, keep a correspondence only if the full objective improves."""
+
+    use: bool = param(True, help="use detections (off: the model-based tracker alone)")
+    prune: bool = param(True, help="skip detections the current pose already explains")
+    prune_m: float = param(0.1, 0.01, 0.5, "m", "a detection this near its part is explained")
+    min_score: float = param(0.5, 0.0, 1.0, "", "ignore detections the classifier scores lower")
+    max_candidates: int = param(4, 0, 16, "", "correspondences tried per frame, best first")
+    measurement_m: float = param(0.02, 0.002, 0.2, "m", "std of a detection's position")
+    prior_root_m: float = param(0.004, 0.0005, 0.2, "m", "how far the root may move for one detection")
+    prior_trunk_rad: float = param(0.015, 0.001, 1.0, "rad", "how far the trunk may turn for one")
+    prior_limb_rad: float = param(0.5, 0.05, 2.0, "rad", "how far a limb joint may turn for one")
+    iterations: int = param(16, 1, 50, "", "relinearisations of the unscented update")
+    max_step_rad: float = param(0.3, 0.02, 3.0, "rad", "largest change of a joint per relinearisation")
+    sigma_spread: float = param(0.2, 0.01, 1.0, "", "unscented alpha: how far sigma points spread")
+    tolerance_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop relinearising below this change")
+    climb_passes: int = param(2, 0, 5, "", "hill-climbing passes over the limb after propagation")
+
+
+@dataclass(frozen=True)
 class InitParams:
     """Automatic start and recovery. Assumes a person standing roughly upright, facing the
     camera within about 45 degrees, arms below the shoulders, in the first frames."""
@@ -80,7 +101,8 @@ class TrackerParams:
     dynamics: DynamicsParams = field(default_factory=DynamicsParams)
     search: SearchParams = field(default_factory=SearchParams)
     init: InitParams = field(default_factory=InitParams)
-    detect: bool = param(True, help="detect head, hands and feet each frame (shown, not yet used)")
+    evidence: EvidenceParams = field(default_factory=EvidenceParams)
+    detect: bool = param(True, help="detect head, hands and feet each frame")
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")
 

@@ -1,9 +1,11 @@
 """The model-based tracker: `Tracker(params).step(frame) -> FrameResult`.
 
 Per frame: preprocess, predict with the constant-velocity prior, hill-climb on
-log P(z | X) + log P(X, V | X_{t-1}, V_{t-1}), and keep what the debugger and the evaluator
-need in a FrameResult. The first frame with a person (and any frame after the fit has been
-lost for a while) goes through the automatic start instead of the prediction.
+log P(z | X) + log P(X, V | X_{t-1}, V_{t-1}), detect heads, hands and feet, bring the
+detections the pose does not explain into it (evidence propagation, a short climb, kept only if
+the objective improves), and keep what the debugger and the evaluator need in a FrameResult.
+The first frame with a person (and any frame after the fit has been lost for a while) goes
+through the automatic start instead of the prediction.
 """
 
 from __future__ import annotations
@@ -13,15 +15,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tracker.body import JOINT_NAMES, N_DOF, BodyModel
+from tracker.association import Association, DetectionOutcome, associate
+from tracker.body import DOFS, JOINT_NAMES, N_DOF, BodyModel
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
+from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, preprocess
 from tracker.recording import Frame
-from tracker.search import Objective, SearchResult, hill_climb
+from tracker.search import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.shape import BodyShape
 from tracker.skin import skin_vertices
 
@@ -55,6 +59,7 @@ class FrameResult:
     preprocessed: Preprocessed
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
     detections: list[Detection] = field(default_factory=list)  # head/hand/foot, best first
+    evidence: list[DetectionOutcome] = field(default_factory=list)  # what association made of them
     joint_names: tuple[str, ...] = JOINT_NAMES
 
     @property
@@ -134,12 +139,13 @@ class Tracker:
 
             result = self._climb(lik, predict(prev, vel, dyn), prior_fn)
         timings["search"] = time.perf_counter() - t1
+        assoc = self._associate(lik, detections, result, prior_fn, timings)
         t2 = time.perf_counter()
-        best = result.state
+        best = assoc.state
         skin = self.model.skin_matrices(best[None])
         # The search already scored the best pose: split its objective instead of rendering again.
         lp = float(prior_fn(best[None])[0]) if prior_fn is not None else 0.0
-        loglik = result.score - lp
+        loglik = assoc.score - lp
         err = -loglik * self.params.likelihood.scale_m
         mean_err = lik.mean_pixel_error(err)
         rendered, residual = lik.residual(skin[0])
@@ -173,13 +179,14 @@ class Tracker:
             unexplained=unexplained,
             hypotheses=hyp,
             hypothesis_scores=scores,
-            n_hypotheses=result.hypotheses,
+            n_hypotheses=result.hypotheses + assoc.hypotheses,
             pass_scores=result.pass_scores,
             rendered=rendered,
             residual=residual,
             preprocessed=pre,
             timings=timings,
             detections=detections,
+            evidence=assoc.outcomes,
         )
 
     # --- parts ------------------------------------------------------------------------
@@ -196,6 +203,24 @@ class Tracker:
         timings["detect"] = time.perf_counter() - t
         return found
 
+    def _associate(self, lik: DepthLikelihood, detections: list[Detection], result: SearchResult,
+                   prior_fn: Objective | None, timings: dict[str, float]) -> Association:
+        """Prune, expand and test the detections against the climb's best pose (combined tracker);
+        with evidence off, the climb's result as it is."""
+        ep = self.params.evidence
+        if not (ep.use and detections):
+            return Association(result.state, result.score, [], 0)
+        t = time.perf_counter()
+
+        def climb(start: np.ndarray, anchor: Anchor) -> SearchResult:
+            limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
+            return self._climb(lik, start, prior_fn, passes=ep.climb_passes, steps=search_steps(limb),
+                               limb_poses=False)
+
+        out = associate(self.model, detections, result.state, result.score, climb, ep)
+        timings["evidence"] = time.perf_counter() - t
+        return out
+
     def _likelihood(self, frame: Frame) -> DepthLikelihood:
         intr = frame.intrinsics
         if self.likelihood is not None and (
@@ -211,9 +236,11 @@ class Tracker:
         return self.likelihood
 
     def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None = None,
-               passes: int | None = None, scale: float = 1.0) -> SearchResult:
+               passes: int | None = None, scale: float = 1.0, steps: list[list[Move]] | None = None,
+               limb_poses: bool | None = None) -> SearchResult:
         """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
-        number of passes, wider grids (`scale`) and a larger budget."""
+        number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
+        own steps (one limb)."""
         s = self.params.search
         model = self.model
 
@@ -229,11 +256,12 @@ class Tracker:
             coarse_trans=s.coarse_trans_m * scale,
             fine_points=s.fine_points,
             fine_fraction=s.fine_fraction,
-            max_passes=passes or s.max_passes,
+            max_passes=s.max_passes if passes is None else passes,
             min_gain=s.min_gain,
             max_hypotheses=s.max_hypotheses * (4 if passes else 1),
             pass_shrink=s.pass_shrink,
-            limb_poses=s.limb_poses,
+            limb_poses=s.limb_poses if limb_poses is None else limb_poses,
+            steps=steps,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:

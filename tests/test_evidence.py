@@ -1,0 +1,152 @@
+"""Evidence propagation (unscented update) and data association of detections."""
+
+import numpy as np
+import pytest
+
+from tracker.association import associate
+from tracker.body import DOFS, JOINT_NAMES, BodyModel, dof_index
+from tracker.detect import Detection
+from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate
+from tracker.likelihood import DepthLikelihood
+from tracker.params import EvidenceParams, LikelihoodParams, SearchParams
+from tracker.recording import Intrinsics
+from tracker.render import Camera, ErrorModel, make_renderer
+from tracker.search import hill_climb, search_steps
+from tracker.synth import SensorModel
+
+SENSOR = SensorModel()
+FX, FY, CX, CY = SENSOR.intrinsics()
+INTR = Intrinsics(FX, FY, CX, CY, SENSOR.width, SENSOR.height)
+CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
+TORSO = [JOINT_NAMES.index(n) for n in ("pelvis", "chest", "neck", "left_hip", "right_hip")]
+
+
+@pytest.fixture(scope="module")
+def model() -> BodyModel:
+    return BodyModel()
+
+
+def test_the_unscented_update_moves_a_hand_20cm_and_keeps_the_torso(model: BodyModel) -> None:
+    state = model.standing_state(position=(0.0, 0.1, 3.0), yaw=0.2)
+    for anchor in anchors(model)["hand"]:
+        seen = anchor_positions(model, state[None], anchor)[0]
+        for move in ((0.0, -0.2, 0.0), (0.0, 0.0, -0.2), (0.12, -0.12, -0.1)):
+            target = seen + np.array(move)
+            out = propagate(model, state, anchor, target, EvidenceParams())
+            assert np.linalg.norm(out.predicted - target) < 0.02, (anchor.name, move)
+            torso = model.joints(out.state[None])[0][TORSO] - model.joints(state[None])[0][TORSO]
+            assert np.linalg.norm(torso, axis=1).max() < 0.01, (anchor.name, move)
+            # Only the chain from the root to the hand moved, and within the joint limits.
+            moved = np.flatnonzero(np.abs(out.state - state) > 1e-9)
+            assert set(moved) <= set(chain_dofs(anchor.part))
+            assert all(DOFS[d].lower <= out.state[d] <= DOFS[d].upper for d in moved)
+
+
+def test_a_joint_at_its_limit_leaves_the_move_to_the_others(model: BodyModel) -> None:
+    state = model.standing_state(position=(0.0, 0.1, 3.0))
+    elbow = dof_index("l_elbow.flex")
+    state[elbow] = DOFS[elbow].lower  # straight arm: reaching nearer needs the shoulder too
+    anchor = anchors(model)["hand"][0]
+    target = anchor_positions(model, state[None], anchor)[0] + np.array([0.0, -0.15, -0.15])
+    out = propagate(model, state, anchor, target, EvidenceParams())
+    assert np.linalg.norm(out.predicted - target) < 0.02
+    assert out.state[elbow] >= DOFS[elbow].lower
+
+
+class _Scene:
+    """A rendered frame of a known pose and a tracker's climb over one limb."""
+
+    def __init__(self, model: BodyModel, truth: np.ndarray) -> None:
+        renderer = make_renderer(CAMERA, ErrorModel(), "gl", batch=16)
+        renderer.set_mesh(model.display_mesh)
+        observed = renderer.render_depth(model.skin_matrices(truth[None]))[0]
+        renderer.close()
+        self.model = model
+        self.lik = DepthLikelihood(INTR, LikelihoodParams(), "gl", batch=64)
+        self.lik.set_mesh(model.tracking_mesh)
+        self.lik.set_frame(observed)
+
+    def objective(self, states: np.ndarray) -> np.ndarray:
+        return self.lik.log_likelihood(self.model.skin_matrices(states))
+
+    def climb(self, start: np.ndarray, anchor):
+        s = SearchParams()
+        limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
+        return hill_climb(
+            self.objective, start, coarse_points=s.coarse_points, coarse_rot=s.coarse_rot_rad,
+            coarse_trans=s.coarse_trans_m, fine_points=s.fine_points, fine_fraction=s.fine_fraction,
+            max_passes=2, min_gain=s.min_gain, max_hypotheses=2000, pass_shrink=s.pass_shrink,
+            limb_poses=False, steps=search_steps(limb),
+        )
+
+
+def _detection(label: str, position: np.ndarray, score: float = 0.9) -> Detection:
+    return Detection(label, tuple(float(v) for v in position), score, (0, 0), (0.0, -1.0), 1.0)
+
+
+@pytest.fixture(scope="module")
+def raised_arm(model: BodyModel):
+    """Truth: left arm raised to the side; estimate: the same pose with the arm still down."""
+    truth = model.standing_state(position=(0.0, 0.1, 3.0))
+    truth[dof_index("l_shoulder.rz")] = 1.3
+    truth[dof_index("l_elbow.flex")] = 0.6
+    estimate = model.standing_state(position=(0.0, 0.1, 3.0))
+    scene = _Scene(model, truth)
+    yield scene, truth, estimate
+    scene.lik.close()
+
+
+def test_a_true_hand_detection_is_accepted_and_brings_the_arm_back(model: BodyModel, raised_arm) -> None:
+    scene, truth, estimate = raised_arm
+    left, right = anchors(model)["hand"]
+    hand = anchor_positions(model, truth[None], left)[0]
+    other = anchor_positions(model, estimate[None], right)[0]  # the right hand, already explained
+    dets = [_detection("hand", hand), _detection("hand", other, 0.8)]
+    start = float(scene.objective(estimate[None])[0])
+    out = associate(model, dets, estimate, start, scene.climb, EvidenceParams())
+    assert [o.status for o in out.outcomes] == ["accepted", "pruned"]
+    assert out.outcomes[0].part == "l_hand" and out.outcomes[1].part == "r_hand"
+    assert out.score > start
+    wrist = JOINT_NAMES.index("left_wrist")
+    err = np.linalg.norm(model.joints(out.state[None])[0][wrist] - model.joints(truth[None])[0][wrist])
+    before = np.linalg.norm(model.joints(estimate[None])[0][wrist] - model.joints(truth[None])[0][wrist])
+    assert before > 0.3 and err < 0.06, (before, err)
+    assert out.hypotheses == sum(p.hypotheses for o in out.outcomes for p in o.proposals) > 0
+
+
+@pytest.mark.parametrize("where", ["floor", "torso"])
+def test_a_false_detection_is_rejected(model: BodyModel, raised_arm, where: str) -> None:
+    scene, truth, _ = raised_arm
+    joints = model.joints(truth[None])[0]
+    if where == "floor":
+        ankle = joints[JOINT_NAMES.index("left_ankle")]
+        position = ankle + np.array([0.45, 0.07, -0.3])  # on the floor beside the feet
+    else:
+        position = joints[JOINT_NAMES.index("chest")] + np.array([0.05, 0.05, -0.12])
+    start = float(scene.objective(truth[None])[0])
+    out = associate(model, [_detection("hand", position)], truth, start, scene.climb, EvidenceParams())
+    (outcome,) = out.outcomes
+    assert outcome.status == "rejected"
+    assert len(outcome.proposals) == 2  # tried as either hand, neither kept
+    assert np.array_equal(out.state, truth) and out.score == start
+
+
+def test_switches_prune_and_threshold(model: BodyModel) -> None:
+    state = model.standing_state(position=(0.0, 0.1, 3.0))
+    head = anchor_positions(model, state[None], anchors(model)["head"][0])[0]
+    calls = []
+
+    def climb(start, anchor):
+        calls.append(anchor.name)
+        from tracker.search import SearchResult
+
+        return SearchResult(start, -1e9, [-1e9], 1)
+
+    weak = _detection("head", head, score=0.2)
+    strong = _detection("head", head + 0.01)
+    out = associate(model, [strong, weak], state, 0.0, climb, EvidenceParams())
+    assert [o.status for o in out.outcomes] == ["pruned", "ignored"] and calls == []
+    out = associate(model, [strong], state, 0.0, climb, EvidenceParams(prune=False))
+    assert [o.status for o in out.outcomes] == ["rejected"] and calls == ["head"]
+    out = associate(model, [strong], state, 0.0, climb, EvidenceParams(prune=False, max_candidates=0))
+    assert [o.status for o in out.outcomes] == ["ignored"]

@@ -1,0 +1,114 @@
+"""Data association: which detections to believe, and for which part.
+
+Detections carry only a position and a class. Those the current estimate already explains
+(its part is near) are pruned; the rest are expanded into correspondences (a hand detection may
+be either hand). Then, one at a time, the pose is moved to the detection by evidence
+propagation, hill-climbed from there, and kept only if the full objective beats the best so far,
+so a false detection (on the floor, on the torso) costs a few hypotheses and changes nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracker.body import BodyModel
+from tracker.detect import Detection
+from tracker.evidence import Anchor, anchor_positions, anchors, propagate
+from tracker.params import EvidenceParams
+from tracker.search import SearchResult
+
+Climb = Callable[[np.ndarray, Anchor], SearchResult]  # start state, the part moved -> result
+
+STATUSES = ("accepted", "rejected", "pruned", "ignored")
+
+
+@dataclass
+class Proposal:
+    """One correspondence tried: the detection explained by `part`."""
+
+    part: str
+    propagated: np.ndarray  # (D,) posterior mode of the evidence update
+    state: np.ndarray  # (D,) after hill climbing from it
+    score: float  # full objective of `state`
+    accepted: bool
+    hypotheses: int
+
+
+@dataclass
+class DetectionOutcome:
+    """What association made of one detection.
+
+    status: "accepted" (a correspondence raised the objective and was kept), "rejected" (every
+    one tried lowered it), "pruned" (already explained by `part`), "ignored" (score below the
+    threshold, or over the per-frame budget of correspondences).
+    """
+
+    detection: Detection
+    status: str
+    part: str | None  # the part that explains it (pruned, accepted) or was nearest
+    distance_m: float  # from the detection to that part's anchor before association
+    proposals: list[Proposal] = field(default_factory=list)
+
+
+@dataclass
+class Association:
+    state: np.ndarray
+    score: float
+    outcomes: list[DetectionOutcome]
+    hypotheses: int
+
+
+def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, score: float,
+              climb: Climb, params: EvidenceParams) -> Association:
+    """Prune, expand and test the detections against the best state of the hill climb."""
+    by_label = anchors(model)
+    best, best_score, hypotheses = state.copy(), float(score), 0
+
+    def nearest(det: Detection, pose: np.ndarray, skip: set[str]) -> list[tuple[float, Anchor]]:
+        found = [(float(np.linalg.norm(anchor_positions(model, pose[None], a)[0] - det.position)), a)
+                 for a in by_label[det.label] if a.name not in skip]
+        return sorted(found, key=lambda t: t[0])
+
+    outcomes: list[DetectionOutcome] = []
+    explained: set[str] = set()
+    for det in detections:
+        ranked = nearest(det, best, set())
+        dist, anchor = ranked[0]
+        if det.score < params.min_score:
+            outcomes.append(DetectionOutcome(det, "ignored", anchor.name, dist))
+        elif params.prune and dist < params.prune_m and anchor.name not in explained:
+            explained.add(anchor.name)
+            outcomes.append(DetectionOutcome(det, "pruned", anchor.name, dist))
+        else:
+            outcomes.append(DetectionOutcome(det, "pending", anchor.name, dist))
+
+    budget = params.max_candidates
+    for out in sorted((o for o in outcomes if o.status == "pending"), key=lambda o: -o.detection.score):
+        det = out.detection
+        ranked = nearest(det, best, explained)
+        if params.prune and ranked and ranked[0][0] < params.prune_m:
+            # An accepted correspondence moved this detection's part onto it.
+            out.status, out.part = "pruned", ranked[0][1].name
+            explained.add(ranked[0][1].name)
+            continue
+        for _, anchor in ranked:
+            if budget <= 0:
+                break
+            budget -= 1
+            moved = propagate(model, best, anchor, np.asarray(det.position), params)
+            climbed = climb(moved.state, anchor)
+            hypotheses += climbed.hypotheses
+            accepted = climbed.score > best_score
+            out.proposals.append(Proposal(anchor.name, moved.state, climbed.state, climbed.score,
+                                          accepted, climbed.hypotheses))
+            if accepted:
+                best, best_score = climbed.state.copy(), climbed.score
+                out.status, out.part = "accepted", anchor.name
+                explained.add(anchor.name)
+                break
+        if out.status == "pending":
+            out.status = "rejected" if out.proposals else "ignored"
+    return Association(best, best_score, outcomes, hypotheses)
