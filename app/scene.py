@@ -64,7 +64,7 @@ class Detection:
     label: str
     position: np.ndarray  # (3,) camera frame, metres
     score: float
-    status: str  # "accepted", "pruned", "rejected" or "detected" (not yet judged)
+    status: str  # "accepted", "pruned", "rejected", "ignored" or "detected" (not judged)
     path: np.ndarray | None  # (P, 3) geodesic path to it, when the detector gives one
 
 
@@ -73,11 +73,13 @@ def detections_of(result: Any) -> list[Detection]:
     label, position and score (tracker.detect.Detection has them), and optionally a status or
     accepted/pruned flags and a path; none gives an empty list."""
     out = []
-    for d in getattr(result, "detections", None) or ():
+    # A tracker result's association outcomes carry each detection with its status.
+    judged = [(o.detection, o.status) for o in getattr(result, "evidence", None) or ()]
+    for d, judged_status in judged or [(d, None) for d in getattr(result, "detections", None) or ()]:
         def get(key: str, d: Any = d) -> Any:
             return d.get(key) if isinstance(d, Mapping) else getattr(d, key, None)
 
-        status, accepted = get("status"), get("accepted")
+        status, accepted = judged_status or get("status"), get("accepted")
         if status is None:
             status = ("accepted" if accepted else "pruned" if get("pruned") else
                       "rejected" if accepted is False else "detected")  # fmt: skip
@@ -379,8 +381,8 @@ class SceneLayers:
 
     def _draw_detections(self, dets: list[Detection], show: bool, show_paths: bool) -> None:
         """Spheres coloured by class; accepted big and opaque, pruned fainter, rejected faint and small."""
-        size = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035}
-        alpha = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25}
+        size = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035, "ignored": 0.03}
+        alpha = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25, "ignored": 0.15}
         if show and dets:
             self._set_spheres(
                 self.detections, np.array([d.position for d in dets]),

@@ -165,6 +165,7 @@ def test_detections_are_read_from_what_a_result_carries(server, tracked: Session
         position = (0.3, 0.1, 3.0)
         path = None
 
+    result.evidence = []  # detections not judged by association: read from `detections` alone
     result.detections = [
         {"label": "head", "position": [0.0, -0.6, 3.3], "score": 0.9, "accepted": True,
          "path": [[0.0, 0.0, 3.3], [0.0, -0.3, 3.3], [0.0, -0.6, 3.3]]},
@@ -175,9 +176,10 @@ def test_detections_are_read_from_what_a_result_carries(server, tracked: Session
     bare = {"label": "foot", "position": (0.0, 0.0, 3.0), "score": 1.0}  # as tracker.detect gives them
     plain = detections_of(type("R", (), {"detections": [bare]}))
     assert plain[0].status == "detected" and plain[0].path is None
-    real = detections_of(stored.result)  # the tracker's own, not yet judged by association
+    real = detections_of(stored.result)  # the tracker's own, judged by association
     assert real and {d.label for d in real} <= {"head", "hand", "foot"}
-    assert {d.status for d in real} == {"detected"}
+    assert [d.status for d in real] == [o.status for o in stored.result.evidence]
+    assert {d.status for d in real} <= {"accepted", "rejected", "pruned", "ignored"}
     scene = SceneLayers(server, tracked.recording.intrinsics, MeshCache(fine=False))
     options = DrawOptions(visible={layer: True for layer in LAYERS})
     scene.draw(tracked.recording.frame(2), Stored(result, stored.seconds, stored.params), options)

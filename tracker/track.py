@@ -14,7 +14,7 @@ from tracker.results import TrackResult
 from tracker.shape import BodyShape
 from tracker.tracker import FrameResult, Tracker
 
-STAGES = ("preprocess", "detect", "search", "finish")  # FrameResult.timings keys kept per frame
+STAGES = ("preprocess", "detect", "search", "evidence", "finish")  # FrameResult.timings keys kept per frame
 
 
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
@@ -43,12 +43,16 @@ def track_recording(
     hypotheses = np.zeros(n, np.int32)
     status = np.empty(n, dtype="<U10")
     stages = {k: np.zeros(n) for k in STAGES}
+    judged = {k: np.zeros(n, np.int16) for k in ("accepted", "rejected", "pruned")}
     shape = None
     for i, (r, dt) in enumerate(track_frames(recording, params)):
         joints[i], state[i], loglik[i], seconds[i] = r.joints, r.state, r.log_likelihood, dt
         hypotheses[i], status[i] = r.n_hypotheses, r.status
         for k in STAGES:
             stages[k][i] = r.timings.get(k, 0.0)
+        for outcome in r.evidence:
+            if outcome.status in judged:
+                judged[outcome.status][i] += 1
         if r.has_estimate:
             shape = r.shape
         if on_frame is not None:
@@ -63,5 +67,6 @@ def track_recording(
         log_likelihood=loglik,
         params=params.to_json(),
         extras={"hypotheses": hypotheses, "status": status, "body_shape": np.array(body),
-                **{f"seconds_{k}": v for k, v in stages.items()}},
+                **{f"seconds_{k}": v for k, v in stages.items()},
+                **{f"detections_{k}": v for k, v in judged.items()}},
     )
