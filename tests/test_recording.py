@@ -7,6 +7,7 @@ import json
 import os
 import pickle
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +16,7 @@ import pytest
 from helpers import LeavesAMark
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from recording_cases import NAMES, VARIANTS, H, T, W, broken_recordings, good_arrays, write_raw
 
 from tracker.recording import (
     JOINT_NAMES,
@@ -25,35 +27,6 @@ from tracker.recording import (
     load_recording,
     save_recording,
 )
-
-T, H, W = 4, 6, 8
-NAMES = ("pelvis", "head", "left_wrist")  # a subset, not in vocabulary order
-
-
-def good_arrays() -> dict[str, Any]:
-    """Arrays of a small valid recording with every optional key, as np.savez takes them."""
-    rng = np.random.default_rng(0)
-    return {
-        "depth": rng.integers(0, 5000, (T, H, W)).astype(np.uint16),
-        "intrinsics": np.array([10.0, 11.0, 3.5, 2.5]),
-        "timestamps": np.arange(T) / 30.0,
-        "meta": np.array(json.dumps({"sensor": "SR4000", "fps": 30, "source": "test"})),
-        "amplitude": rng.integers(0, 60000, (T, H, W)).astype(np.uint16),
-        "gt_joints": rng.normal(size=(T, len(NAMES), 3)).astype(np.float32),
-        "gt_joint_names": np.array(NAMES),
-    }
-
-
-def write_raw(path: Path, **changes: Any) -> Path:
-    """Write good_arrays() with `changes` applied (None deletes a key), bypassing any checks."""
-    arrays = good_arrays()
-    for key, value in changes.items():
-        if value is None:
-            del arrays[key]
-        else:
-            arrays[key] = value
-    np.savez(path, **arrays)
-    return path
 
 
 def save_good(path: Path) -> dict[str, Any]:
@@ -132,46 +105,12 @@ def test_intrinsics_project_inverts_backproject_and_scale_like_resize() -> None:
     assert np.all(np.isnan(k.project(np.array([0.0, 0.0, 0.0]))))
 
 
-# Each malformed file, and a word its message must contain.
+# Every invalid variant of one part of a file, the rest of the file good.
 BAD_FILES = {
-    "no timestamps": ({"timestamps": None}, "timestamps"),
-    "no depth": ({"depth": None}, "depth"),
-    "float depth": ({"depth": np.zeros((T, H, W), np.float32)}, "uint16"),
-    "2-d depth": ({"depth": np.zeros((H, W), np.uint16)}, "depth"),
-    "no frames": (
-        {
-            "depth": np.zeros((0, H, W), np.uint16),
-            "timestamps": np.zeros(0),
-            "amplitude": None,
-            "gt_joints": None,
-            "gt_joint_names": None,
-        },
-        "0 frames",
-    ),  # fmt: skip
-    "3 intrinsics": ({"intrinsics": np.array([1.0, 1.0, 1.0])}, "intrinsics"),
-    "float32 intrinsics": ({"intrinsics": np.ones(4, np.float32)}, "intrinsics"),
-    "nan focal": ({"intrinsics": np.array([np.nan, 1.0, 1.0, 1.0])}, "intrinsics"),
-    "zero focal": ({"intrinsics": np.array([10.0, 0.0, 1.0, 1.0])}, "intrinsics"),
-    "negative focal": ({"intrinsics": np.array([-10.0, 10.0, 1.0, 1.0])}, "intrinsics"),
-    "inf centre": ({"intrinsics": np.array([10.0, 10.0, np.inf, 1.0])}, "intrinsics"),
-    "repeated time": ({"timestamps": np.array([0.0, 0.1, 0.1, 0.2])}, "strictly increasing"),
-    "backwards time": ({"timestamps": np.array([0.0, 0.2, 0.1, 0.3])}, "strictly increasing"),
-    "nan time": ({"timestamps": np.array([0.0, np.nan, 0.2, 0.3])}, "timestamps"),
-    "short time": ({"timestamps": np.array([0.0, 0.1])}, "timestamps"),
-    "integer time": ({"timestamps": np.arange(T)}, "timestamps"),
-    "meta not json": ({"meta": np.array("{sensor: SR4000")}, "JSON"),
-    "meta a list": ({"meta": np.array("[1, 2]")}, "object"),
-    "meta lacks fps": ({"meta": np.array('{"sensor": "a", "source": "b"}')}, "fps"),
-    "meta numeric": ({"meta": np.array(3.0)}, "meta"),
-    "amplitude shape": ({"amplitude": np.zeros((T, H, W + 1), np.uint16)}, "amplitude"),
-    "amplitude dtype": ({"amplitude": np.zeros((T, H, W), np.float32)}, "amplitude"),
-    "gt without names": ({"gt_joint_names": None}, "gt_joint_names"),
-    "gt names mismatch": ({"gt_joint_names": np.array(["head", "neck"])}, "names"),
-    "gt frames mismatch": ({"gt_joints": np.zeros((T + 1, 3, 3), np.float32)}, "gt_joints"),
-    "gt float64": ({"gt_joints": np.zeros((T, 3, 3))}, "float32"),
-    "gt infinite": ({"gt_joints": np.full((T, 3, 3), np.inf, np.float32)}, "infinite"),
-    "unknown joint": ({"gt_joint_names": np.array(["head", "nose", "neck"])}, "nose"),
-    "joint twice": ({"gt_joint_names": np.array(["head", "head", "neck"])}, "twice"),
+    f"{part}: {what}": (changes, word)
+    for part, variants in VARIANTS.items()
+    for what, changes, word in variants
+    if word is not None
 }
 
 
@@ -182,8 +121,52 @@ def test_malformed_file_gives_one_clear_sentence(tmp_path: Path, case: str) -> N
     with pytest.raises(RecordingError) as info:
         load_recording(path)
     message = str(info.value)
-    assert word in message
+    assert word in message and case.split(":")[0] in message
     assert str(path) in message and "\n" not in message and message.endswith(".")
+
+
+@settings(max_examples=150, deadline=None)
+@given(case=broken_recordings())
+def test_every_mix_of_good_and_bad_parts_is_loaded_or_named(case: tuple[dict[str, Any], str | None]) -> None:
+    changes, word = case
+    with tempfile.TemporaryDirectory() as folder:
+        path = write_raw(Path(folder) / "mixed.npz", **changes)
+        if word is None:
+            rec = load_recording(path)
+            assert len(rec) == T and rec.depth.dtype == np.uint16 and rec.intrinsics.width == W
+            return
+        with pytest.raises(RecordingError) as info:
+            load_recording(path)
+    message = str(info.value)
+    assert word in message and "\n" not in message and message.endswith(".")
+
+
+def test_single_frame_and_extra_keys_load(tmp_path: Path) -> None:
+    mark = tmp_path / "unpickled"
+    path = write_raw(
+        tmp_path / "one.npz", depth=good_arrays()["depth"][:1], timestamps=np.array([0.0]),
+        amplitude=None, gt_joints=None, gt_joint_names=None,
+        notes=np.array("calibrated 2024"), evil=np.array([LeavesAMark(mark)], dtype=object),
+    )  # fmt: skip
+    rec = load_recording(path)
+    assert len(rec) == 1 and rec.duration == 0.0 and rec.fps == 30.0
+    assert not mark.exists()  # an extra key is never read, so never unpickled
+
+
+@pytest.mark.parametrize("shape", [(10**13, 1, 1), (1000, 1000, 1000)])
+def test_a_header_claiming_more_data_than_the_file_holds_is_damaged(tmp_path: Path, shape) -> None:
+    path = tmp_path / "forged.npz"
+    with zipfile.ZipFile(path, "w") as zf:
+        for key, value in good_arrays().items():
+            with zf.open(f"{key}.npy", "w") as member:
+                if key == "depth":
+                    header = {"descr": "<u2", "fortran_order": False, "shape": shape}
+                    np.lib.format.write_array_header_1_0(member, header)
+                    member.write(bytes(100))
+                else:
+                    np.lib.format.write_array(member, value)
+    with pytest.raises(RecordingError, match="damaged or truncated"):
+        load_recording(path)
 
 
 def test_missing_file_folder_and_foreign_files(tmp_path: Path) -> None:

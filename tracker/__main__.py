@@ -124,7 +124,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         if not motion_dir.is_dir():
             raise UserError(f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips")
         result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
-                                 seconds=args.clip_seconds, clips=args.clip)
+                                 seconds=args.clip_seconds, clips=args.clip, compare=args.compare)
     if args.json:
         print(json.dumps(result, indent=2))
 
@@ -174,6 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
     bench.add_argument("--clip", action="append", help="track: only this clip (file stem); repeatable")
     bench.add_argument("--params", help="track: parameter JSON")
+    bench.add_argument("--compare", action="store_true",
+                       help="track: model-based against combined on every recording, and a plot")
     bench.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
     bench.add_argument("--json", action="store_true", help="also print the JSON")
     bench.set_defaults(func=_cmd_bench)

@@ -7,6 +7,7 @@ full disk or Ctrl-C leaves either the old file or the complete new one, never a 
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 import zipfile
@@ -82,6 +83,22 @@ def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], where: str,
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def decode_json(text: str) -> Any:
+    """`json.loads(text)`, with every way stored text can fail to decode raised as ValueError.
+
+    Besides malformed JSON, json.loads raises RecursionError on deeply nested arrays and a
+    ValueError of its own on integers longer than Python converts; a file must not crash on them.
+    """
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+    except ValueError as exc:
+        raise ValueError(str(exc).split(";")[0]) from None
 
 
 def describe(value: Any) -> str:

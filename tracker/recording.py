@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.npzfile import mismatch, read_npz, write_npz_atomic
+from tracker.npzfile import decode_json, mismatch, read_npz, write_npz_atomic
 
 JOINT_NAMES: tuple[str, ...] = (
     "head", "neck", "chest", "pelvis",
@@ -258,6 +258,22 @@ def _as_float(value: Any, dtype: type[np.floating], key: str, where: str) -> np.
     raise RecordingError(f"{where}: '{key}' must be numeric but is {array.dtype}; pass numbers.")
 
 
+def _refuse_wrapping_cast(value: Any, key: str, fail: Any) -> None:
+    """Integers of another dtype outside 0..65535 get their own message: the usual advice,
+    `.astype(np.uint16)`, would wrap them around into wrong but plausible depths."""
+    if not isinstance(value, np.ndarray) or value.dtype.kind not in "iu" or value.size == 0:
+        return
+    if value.dtype.itemsize == 2 and value.dtype.kind == "u":
+        return
+    lo, hi = int(value.min()), int(value.max())
+    if lo < 0 or hi > 65535:
+        raise fail(
+            f"'{key}' is {value.dtype} with values from {lo} to {hi}, outside uint16's 0 to 65535",
+            "clip it to that range (0 = no return) before storing it as uint16; a bare "
+            ".astype(np.uint16) would wrap the values around",
+        )
+
+
 def _checked(arrays: Mapping[str, Any], where: str, path: Path | None) -> Recording:
     """Check `arrays` against the contract table and build the Recording they describe."""
 
@@ -267,9 +283,14 @@ def _checked(arrays: Mapping[str, Any], where: str, path: Path | None) -> Record
     def expect(key: str, dtype: type[np.generic], ndim: int, shape_text: str, fix: str) -> Any:
         """The array under `key` if its dtype (any byte order) and rank are right."""
         value = arrays[key]
+        if dtype is np.uint16:
+            _refuse_wrapping_cast(value, key, fail)
         problem = mismatch(value, dtype, ndim, shape_text)
         if problem:
             raise fail(f"'{key}' {problem}", fix)
+        if value.dtype.byteorder not in "=|":  # hand out native arrays: OpenCV refuses others
+            value = value.astype(value.dtype.newbyteorder("="))
+            value.flags.writeable = False
         return value
 
     missing = [key for key in _REQUIRED_KEYS if key not in arrays]
@@ -306,16 +327,16 @@ def _checked(arrays: Mapping[str, Any], where: str, path: Path | None) -> Record
     if np.any(steps <= 0):
         bad = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise fail(
-            f"'timestamps' must be strictly increasing but frame {bad} (t={t[bad]!r} s) does not "
-            f"come after frame {bad - 1} (t={t[bad - 1]!r} s)",
+            f"'timestamps' must be strictly increasing but frame {bad} (t={float(t[bad])!r} s) does "
+            f"not come after frame {bad - 1} (t={float(t[bad - 1])!r} s)",
             "fix or re-derive the timestamps",
         )
 
     meta_array = expect("meta", np.str_, 0, "0-d string", "store np.array(json.dumps(meta))")
     try:
-        meta = json.loads(str(meta_array[()]))
-    except json.JSONDecodeError as exc:
-        raise fail(f"'meta' is not valid JSON ({exc})", "store json.dumps of a dict") from exc
+        meta = decode_json(str(meta_array[()]))
+    except ValueError as exc:
+        raise fail(f"'meta' is not valid JSON ({exc})", "store json.dumps of a dict") from None
     if not isinstance(meta, dict):
         raise fail(f"'meta' is JSON {type(meta).__name__}, not an object", "store a JSON object")
     lacking = [key for key in _META_KEYS if key not in meta]

@@ -7,7 +7,6 @@ is wrong and what to do, so the command line can print it instead of a traceback
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -16,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.npzfile import describe, mismatch, read_npz, write_npz_atomic
+from tracker.npzfile import decode_json, describe, mismatch, read_npz, write_npz_atomic
 from tracker.recording import JOINT_NAMES
 
 CONTRACT_KEYS: tuple[str, ...] = (
@@ -195,8 +194,8 @@ def _checked(values: Mapping[str, Any], strict: bool) -> dict[str, Any]:
             "pass json.dumps(params)",
         )
     try:
-        decoded = json.loads(params)
-    except json.JSONDecodeError as exc:
+        decoded = decode_json(params)
+    except ValueError as exc:
         raise _ContractError(f"'params' is not valid JSON ({exc})", "store json.dumps of a dict") from None
     if not isinstance(decoded, dict):
         raise _ContractError(f"'params' is JSON {type(decoded).__name__}, not an object", "store a dict")

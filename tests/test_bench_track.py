@@ -1,0 +1,52 @@
+"""The comparison table and plot of `bench track --compare`, from made-up rows."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from tracker.bench_track import compare_table, plot_errors, variants
+from tracker.params import TrackerParams
+
+
+def _row(name: str, p_mb: float, p_co: float) -> dict:
+    def tracker(p: float, worst: list) -> dict:
+        return {"p_at_10cm": p, "mean_error_mm": 200 * (1 - p), "fps": 0.8, "accepted_per_frame": 0.5,
+                "per_frame_worst_mm": worst, "per_frame_mean_mm": [w and w / 3 for w in worst]}
+
+    lost = [60.0] * 10 + [400.0] * 20 + [None] * 2 + [380.0] * 8
+    kept = [60.0] * 10 + [400.0] * 3 + [70.0] * 17 + [None] * 2 + [65.0] * 8
+    return {"recording": name, "frames": 40, "joint_speed_m_s": 1.2,
+            "model_based": tracker(p_mb, lost), "combined": tracker(p_co, kept)}
+
+
+def test_variants_differ_only_in_using_detections() -> None:
+    base = TrackerParams().replace_path("search.max_passes", 2)
+    both = variants(base, compare=True)
+    assert not both["model_based"].evidence.use and both["combined"].evidence.use
+    assert both["model_based"].search == both["combined"].search == base.search
+    assert variants(base, compare=False) == {"tracker": base}
+
+
+def test_compare_table_puts_both_trackers_side_by_side() -> None:
+    rows = [_row("walk", 0.80, 0.90), _row("reach", 0.60, 0.75)]
+    summary = {"model_based": {"p_at_10cm": 0.70, "mean_error_mm": 60.0, "frames": 80},
+               "combined": {"p_at_10cm": 0.825, "mean_error_mm": 35.0, "frames": 80}}
+    lines = compare_table(rows, summary).splitlines()
+    assert len(lines) == 2 + len(rows) + 1
+    assert lines[2].startswith("| walk | 40 | 1.20 | 0.800 | 0.900 |")
+    assert lines[-1].startswith("| **all** | 80 | | 0.700 | 0.825 | 60.0 | 35.0 |")
+
+
+def test_plot_draws_both_trackers(tmp_path: Path) -> None:
+    path = tmp_path / "plot.png"
+    plot_errors(_row("reach", 0.6, 0.75), path)
+    img = cv2.imread(str(path))
+    assert img.shape == (420, 900, 3)
+    red = (img[..., 2] > 180) & (img[..., 1] < 90) & (img[..., 0] < 90)
+    blue = (img[..., 0] > 150) & (img[..., 2] < 60)
+    assert red.sum() > 500 and blue.sum() > 500
+    # Late in the recording model-based is lost (high on the plot) and combined is not.
+    late = slice(int(900 * 0.8), 880)
+    rows_red, rows_blue = np.nonzero(red[:, late])[0], np.nonzero(blue[:, late])[0]
+    assert rows_red.mean() < rows_blue.mean() - 100
