@@ -1,4 +1,4 @@
-"""Command line: `python -m tracker {track,evaluate,detect,generate,info,bench} ...`.
+"""Command line: `python -m tracker {track,evaluate,detect,generate,info,bench,convert} ...`.
 
 Errors a user can cause end as one sentence on stderr and exit status 2.
 """
@@ -71,9 +71,22 @@ def _cmd_track(args: argparse.Namespace) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
+    if args.markers:
+        from tracker.evaluate_markers import run_evaluate_markers
+
+        print(run_evaluate_markers(args.result, args.recording, args.fit_frames, args.json))
+        return
     from tracker.evaluate import run_evaluate
 
     print(run_evaluate(args.result, args.recording, args.json))
+
+
+def _cmd_convert(args: argparse.Namespace) -> None:
+    from tracker.formats import convert
+
+    meta = convert(args.source, args.out, args.format, args.intrinsics, args.depth_scale, args.fps,
+                   args.sensor)
+    print(f"wrote {args.out} from {meta['format']} {args.source} at {meta['fps']:.2f} fps")
 
 
 def _cmd_detect(args: argparse.Namespace) -> None:
@@ -156,7 +169,23 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("result")
     ev.add_argument("recording")
     ev.add_argument("--json", action="store_true", help="one JSON object instead of a table")
+    ev.add_argument("--markers", action="store_true",
+                    help="score against the recording's gt_markers (converted Stanford data) instead")
+    ev.add_argument("--fit-frames", type=int, default=25,
+                    help="--markers: frames used to fit each marker's offset from its body part")
     ev.set_defaults(func=_cmd_evaluate)
+
+    conv = sub.add_parser("convert", help="convert a camera dataset into a recording .npz")
+    conv.add_argument("source", help="a folder of 16-bit depth PNGs, a *.cal.bin or a seq_*.bin file")
+    conv.add_argument("--out", required=True, help="recording file to write")
+    conv.add_argument("--format", choices=("png", "stanford-tof", "stanford-eval"),
+                      help="the source's format (default: from its name)")
+    conv.add_argument("--intrinsics", help="PNG: fx,fy,cx,cy in pixels, or a JSON file with them")
+    conv.add_argument("--depth-scale", type=float,
+                      help="PNG: millimetres per unit (default 1; 0.2 where a TUM depth.txt is found)")
+    conv.add_argument("--fps", type=float, help="frame rate, replacing the source's own times")
+    conv.add_argument("--sensor", help="PNG: the sensor's name for meta")
+    conv.set_defaults(func=_cmd_convert)
 
     det = sub.add_parser("detect", help="head/hand/foot detections per frame")
     det.add_argument("recording")
@@ -184,6 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from tracker.evaluate import EvaluationError
+    from tracker.formats import FormatError
     from tracker.recording import RecordingError
     from tracker.render import OpenGLUnavailable
     from tracker.results import ResultError
@@ -191,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
-    except (UserError, RecordingError, ResultError, EvaluationError, OpenGLUnavailable) as exc:
+    except (UserError, RecordingError, ResultError, EvaluationError, OpenGLUnavailable,
+            FormatError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -248,6 +248,20 @@ def build_skeleton(shape: BodyShape) -> Skeleton:
     return Skeleton(origins, landmarks, ends)
 
 
+_LEAF_ENDS = {"head": "crown", "l_hand": "l_fingertip", "r_hand": "r_fingertip",
+              "l_foot": "l_toe", "r_foot": "r_toe"}  # fmt: skip
+
+
+def bone_ends(skeleton: Skeleton) -> np.ndarray:
+    """(B, 3) where each part's bone ends, relative to its joint, in the rest pose: the first
+    child's joint (abdomen for the pelvis, head for the chest), or the crown, fingertip or toe."""
+    origins = skeleton.joint_origins
+    ends = np.empty_like(origins)
+    for b, name in enumerate(PART_NAMES):
+        ends[b] = skeleton.ends[_LEAF_ENDS[name]] if name in _LEAF_ENDS else origins[PARENTS.index(b)]
+    return ends - origins
+
+
 class BodyModel:
     """One person's body: skeleton, joint limits, skinned meshes; poses batches of states."""
 

@@ -211,13 +211,16 @@ def save_recording(
     amplitude: np.ndarray | None = None,
     gt_joints: np.ndarray | None = None,
     gt_joint_names: Sequence[str] | None = None,
+    extras: Mapping[str, np.ndarray] | None = None,
 ) -> None:
     """Check the arrays as load_recording does, then write `path` exactly (no suffix added).
 
     The file is written next to its final name and renamed into place, so a crash or a full
     disk leaves either the old file or the complete new one, never a partial file. Float
     inputs are cast to the contract's float dtypes; depth and amplitude must already be uint16
-    millimetres (a float there most likely means metres and is refused).
+    millimetres (a float there most likely means metres and is refused). `extras` are further
+    plain arrays (e.g. a dataset's marker ground truth) stored under their own keys; the
+    contract allows such optional keys and load_recording ignores them.
     """
     path = Path(path)
     where = f"Cannot save recording '{path}'"
@@ -242,6 +245,15 @@ def save_recording(
     if gt_joint_names is not None:
         arrays["gt_joint_names"] = np.asarray([str(n) for n in gt_joint_names], dtype=np.str_)
     _checked(arrays, where, path)
+    for key, value in (extras or {}).items():
+        value = np.asarray(value)
+        if not key.isidentifier() or key in arrays or key in _REQUIRED_KEYS + _OPTIONAL_KEYS:
+            raise RecordingError(f"{where}: extra key {key!r} clashes with the contract; rename it.")
+        if value.dtype.kind not in "biufU":
+            raise RecordingError(
+                f"{where}: extra '{key}' is {value.dtype}; store numeric, bool or string arrays."
+            )
+        arrays[key] = value
 
     # bzip2 members: a third smaller than deflate on noisy depth; numpy.load reads them.
     write_npz_atomic(path, arrays, where, RecordingError, zipfile.ZIP_BZIP2)

@@ -17,6 +17,7 @@ import numpy as np
 
 from tracker.npzfile import decode_json, describe, mismatch, read_npz, write_npz_atomic
 from tracker.recording import JOINT_NAMES
+from tracker.shape import BodyShape
 
 CONTRACT_KEYS: tuple[str, ...] = (
     "joints", "joint_names", "frame_seconds", "state", "log_likelihood", "params",
@@ -66,6 +67,19 @@ class TrackResult:
 
     def __len__(self) -> int:
         return int(self.joints.shape[0])
+
+
+def result_shape(result: TrackResult) -> BodyShape:
+    """The body measurements the result was tracked with (its `body_shape` extra)."""
+    if "body_shape" not in result.extras:
+        raise ResultError(
+            "The result has no 'body_shape' (the fitted body's measurements); track the "
+            "recording again with this version to write one."
+        )
+    try:
+        return BodyShape.from_json(str(result.extras["body_shape"][()]))
+    except (ValueError, TypeError) as exc:
+        raise ResultError(f"The result's 'body_shape' is not valid body measurements ({exc}).") from None
 
 
 def save_result(path: str | os.PathLike[str], result: TrackResult) -> None:
