@@ -6,7 +6,6 @@ status "untracked"), so a file always has one row per recording frame.
 
 from __future__ import annotations
 
-import io
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import viser
 
 from app.session import ResultStore
 from tracker.body import N_DOF
+from tracker.export_csv import joints_csv as tracker_joints_csv
 from tracker.params import TrackerParams
 from tracker.recording import JOINT_NAMES, Recording
 from tracker.results import TrackResult, save_result
@@ -44,14 +44,7 @@ def track_result(store: ResultStore, recording: Recording, params: TrackerParams
 
 def joints_csv(result: TrackResult, recording: Recording) -> str:
     """One row per frame: frame, time, status, then x, y, z (metres, camera frame) per joint."""
-    header = ["frame", "time_s", "status"] + [f"{j}_{a}" for j in JOINT_NAMES for a in "xyz"]
-    out = io.StringIO()
-    out.write(",".join(header) + "\n")
-    status = result.extras["status"]
-    for i in range(len(result)):
-        coords = ",".join("" if np.isnan(v) else f"{v:.5f}" for v in result.joints[i].ravel())
-        out.write(f"{i},{recording.timestamps[i]:.6f},{status[i]},{coords}\n")
-    return out.getvalue()
+    return tracker_joints_csv(result.joints, recording.timestamps, {"status": result.extras["status"]})
 
 
 def write_tracks(store: ResultStore, recording: Recording, params: TrackerParams, out_dir: Path,

@@ -1,4 +1,4 @@
-"""Command line: `python -m tracker {track,evaluate,detect,generate,info,bench,convert} ...`.
+"""Command line: `python -m tracker {track,evaluate,detect,generate,info,bench,convert,export} ...`.
 
 Errors a user can cause end as one sentence on stderr and exit status 2.
 """
@@ -12,6 +12,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
+DEFAULT_EXPORT_FPS = 25.0  # the Stanford ToF rate, used when neither --fps nor --recording says
 
 
 def _cmd_generate(args: argparse.Namespace) -> None:
@@ -87,6 +88,48 @@ def _cmd_convert(args: argparse.Namespace) -> None:
     meta = convert(args.source, args.out, args.format, args.intrinsics, args.depth_scale, args.fps,
                    args.sensor)
     print(f"wrote {args.out} from {meta['format']} {args.source} at {meta['fps']:.2f} fps")
+
+
+def _cmd_export(args: argparse.Namespace) -> None:
+    import numpy as np
+
+    from tracker.recording import load_recording
+    from tracker.results import load_result
+
+    result = load_result(args.result)
+    times = None
+    fps = args.fps
+    if args.recording is not None:
+        rec = load_recording(args.recording)
+        if len(rec) != len(result):
+            raise UserError(f"the result has {len(result)} frames but {args.recording} has {len(rec)}; "
+                            "pass the recording that was tracked.")
+        times = rec.timestamps - rec.timestamps[0]
+        fps = fps or rec.fps
+    elif fps is not None:
+        times = np.arange(len(result)) / fps
+    suffix = {"bvh": ".bvh", "csv": ".csv", "gltf": ".glb"}[args.format]
+    out = Path(args.out) if args.out else Path(args.result).with_suffix(suffix)
+    try:
+        if args.format == "csv":
+            from tracker.export_csv import result_csv
+
+            out.write_text(result_csv(result, times))
+        else:
+            from tracker.export_pose import animation_poses
+
+            poses = animation_poses(result, fps or DEFAULT_EXPORT_FPS)
+            if args.format == "bvh":
+                from tracker.export_bvh import write_bvh
+
+                write_bvh(out, poses)
+            else:
+                from tracker.export_gltf import write_glb
+
+                write_glb(out, poses)
+    except OSError as exc:
+        raise UserError(f"cannot write {out} ({exc.strerror}); check the folder.") from None
+    print(f"wrote {out}")
 
 
 def _cmd_detect(args: argparse.Namespace) -> None:
@@ -187,6 +230,14 @@ def build_parser() -> argparse.ArgumentParser:
     conv.add_argument("--sensor", help="PNG: the sensor's name for meta")
     conv.set_defaults(func=_cmd_convert)
 
+    exp = sub.add_parser("export", help="write a result as BVH, CSV or animated glTF (.glb)")
+    exp.add_argument("result")
+    exp.add_argument("--format", choices=("bvh", "csv", "gltf"), required=True)
+    exp.add_argument("--out", help="file to write (default: the result's name with .bvh/.csv/.glb)")
+    exp.add_argument("--recording", help="the tracked recording, for frame times and rate")
+    exp.add_argument("--fps", type=float, help="frame rate (default: the recording's, else 25)")
+    exp.set_defaults(func=_cmd_export)
+
     det = sub.add_parser("detect", help="head/hand/foot detections per frame")
     det.add_argument("recording")
     det.add_argument("--json", action="store_true", help="one JSON object (the contract's form)")
@@ -213,6 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from tracker.evaluate import EvaluationError
+    from tracker.export_pose import ExportError
     from tracker.formats import FormatError
     from tracker.recording import RecordingError
     from tracker.render import OpenGLUnavailable
@@ -221,8 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.func(args)
-    except (UserError, RecordingError, ResultError, EvaluationError, OpenGLUnavailable,
-            FormatError) as exc:
+    except (UserError, RecordingError, ResultError, EvaluationError, OpenGLUnavailable, FormatError,
+            ExportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
