@@ -1,0 +1,201 @@
+"""Frame sources: recordings, PNG folders, and live devices that must never block the consumer."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pytest
+from helpers import wait_until
+
+from tracker.realsense import RealSenseDevice, realsense_source
+from tracker.recording import Intrinsics, save_recording
+from tracker.sources import DeviceFrame, LiveSource, PngFolderSource, RecordingSource, SourceError
+
+CAMERA = Intrinsics(100.0, 101.0, 3.5, 2.5, 8, 6)
+
+
+def test_recording_source_yields_its_frames_in_metres(tmp_path: Path) -> None:
+    depth = np.arange(3 * 6 * 8, dtype=np.uint16).reshape(3, 6, 8) + 1000
+    meta = {"sensor": "x", "fps": 10, "source": "t"}
+    save_recording(tmp_path / "r.npz", depth, CAMERA, [0.0, 0.1, 0.2], meta)
+    frames = list(RecordingSource(tmp_path / "r.npz"))
+    assert [f.index for f in frames] == [0, 1, 2] and frames[2].time == pytest.approx(0.2)
+    np.testing.assert_allclose(frames[1].depth, depth[1] / 1000.0, rtol=1e-6)
+
+
+def test_png_folder_source_reads_frames_lazily(tmp_path: Path) -> None:
+    for i in range(3):
+        assert cv2.imwrite(str(tmp_path / f"{i:04d}.png"), np.full((6, 8), 2000 + i, np.uint16))
+    source = PngFolderSource(tmp_path, intrinsics="100,101,3.5,2.5", fps=20)
+    frames = iter(source)
+    first = next(frames)
+    (tmp_path / "0002.png").unlink()  # not read yet, so its loss shows only when reached
+    assert first.intrinsics == CAMERA and first.depth[0, 0] == pytest.approx(2.0)
+    assert next(frames).time == pytest.approx(0.05)
+    with pytest.raises(ValueError, match="0002.png is missing"):
+        next(frames)
+
+
+class FakeDevice:
+    """Frames on demand: each read waits `delay` s; `hang` blocks reads until released."""
+
+    def __init__(self, n: int | None = None, delay: float = 0.0, fail_at: int | None = None) -> None:
+        self.n, self.delay, self.fail_at = n, delay, fail_at
+        self.count = 0
+        self.hang = threading.Event()
+        self.blocked = threading.Event()
+        self.release = threading.Event()
+        self.stopped = False
+
+    def start(self) -> Intrinsics:
+        return CAMERA
+
+    def read(self) -> DeviceFrame | None:
+        time.sleep(self.delay)
+        if self.hang.is_set():
+            self.blocked.set()
+            self.release.wait()
+            raise RuntimeError("device unplugged")
+        if self.fail_at is not None and self.count == self.fail_at:
+            raise RuntimeError("USB error")
+        if self.n is not None and self.count >= self.n:
+            return None
+        self.count += 1
+        return DeviceFrame(np.full((6, 8), self.count, np.uint16), time=self.count / 30)
+
+    def stop(self) -> None:
+        self.stopped = True
+        self.release.set()
+
+
+def test_live_source_hands_out_the_newest_frame_and_drops_old_ones() -> None:
+    device = FakeDevice(n=50)
+    source = LiveSource(device, queue_size=2)
+    try:
+        assert wait_until(lambda: not source.reading)  # all 50 read
+        frame = source.latest(timeout=1.0)
+        assert frame is not None and frame.index == 49 and frame.depth[0, 0] == pytest.approx(0.050)
+        assert source.dropped >= 47  # the consumer never looked, so older frames went
+        assert source.latest(timeout=0.05) is None and source.ended
+        assert list(source) == []
+    finally:
+        source.close()
+    assert device.stopped
+
+
+def test_iterating_a_live_source_yields_frames_until_the_device_ends() -> None:
+    source = LiveSource(FakeDevice(n=5, delay=0.01), queue_size=8)
+    frames = list(source)
+    source.close()
+    assert [f.index for f in frames] == [0, 1, 2, 3, 4] and frames[0].intrinsics == CAMERA
+
+
+def test_a_hung_device_does_not_block_the_consumer() -> None:
+    device = FakeDevice(delay=0.01)
+    source = LiveSource(device)
+    assert wait_until(lambda: device.count >= 3)
+    device.hang.set()
+    assert device.blocked.wait(1.0)
+    source.latest(timeout=0.5)  # whatever was queued before it hung
+    start = time.monotonic()
+    assert source.latest(timeout=0.2) is None
+    assert time.monotonic() - start < 0.6
+    start = time.monotonic()
+    source.close(timeout=1.0)  # stopping the device makes its pending read fail; that is expected
+    assert time.monotonic() - start < 1.5 and device.stopped
+    assert source.latest(timeout=0.5) is None  # no error reported for the read stop() broke
+
+
+def test_device_errors_reach_the_consumer_as_one_sentence() -> None:
+    source = LiveSource(FakeDevice(fail_at=2))
+    try:
+        assert wait_until(lambda: not source.reading)
+        assert source.latest(timeout=0.1) is not None  # the frames before the error
+        with pytest.raises(SourceError, match="the depth camera failed: USB error"):
+            source.latest(timeout=0.1)
+    finally:
+        source.close()
+
+
+def fake_realsense(depth_scale: float, raw: np.ndarray) -> SimpleNamespace:
+    """A stand-in for the pyrealsense2 module with the calls RealSenseDevice makes."""
+    calls: list[tuple] = []
+
+    class DepthFrame:
+        def __bool__(self) -> bool:
+            return True
+
+        def get_data(self) -> np.ndarray:
+            return raw
+
+        def get_timestamp(self) -> float:
+            return 1234.5  # milliseconds
+
+    class Frames:
+        def __init__(self, empty: bool) -> None:
+            self.empty = empty
+
+        def get_depth_frame(self) -> DepthFrame | None:
+            return None if self.empty else DepthFrame()
+
+    class Pipeline:
+        waits = 0
+
+        def start(self, config: object) -> SimpleNamespace:
+            calls.append(("start", config.streams))
+            sensor = SimpleNamespace(get_depth_scale=lambda: depth_scale)
+            k = SimpleNamespace(fx=600.0, fy=601.0, ppx=319.2, ppy=240.8, width=640, height=480)
+            video = SimpleNamespace(get_intrinsics=lambda: k)
+            stream = SimpleNamespace(as_video_stream_profile=lambda: video)
+            return SimpleNamespace(get_device=lambda: SimpleNamespace(first_depth_sensor=lambda: sensor),
+                                   get_stream=lambda kind: stream)
+
+        def wait_for_frames(self, timeout_ms: int) -> Frames:
+            Pipeline.waits += 1
+            return Frames(empty=Pipeline.waits == 1)  # the first frame set lacks depth
+
+        def stop(self) -> None:
+            calls.append(("stop",))
+
+    class Config:
+        def __init__(self) -> None:
+            self.streams: list[tuple] = []
+
+        def enable_stream(self, *args: object) -> None:
+            self.streams.append(args)
+
+        def enable_device(self, serial: str) -> None:
+            self.streams.append(("device", serial))
+
+    return SimpleNamespace(pipeline=Pipeline, config=Config, stream=SimpleNamespace(depth="depth"),
+                           format=SimpleNamespace(z16="z16"), calls=calls)
+
+
+def test_realsense_device_reads_millimetres_and_the_stream_intrinsics() -> None:
+    raw = np.array([[0, 10000], [12345, 65535]], np.uint16)
+    rs = fake_realsense(0.0001, raw)  # 0.1 mm units, as on a D405
+    device = RealSenseDevice(640, 480, 30, serial="123", rs=rs)
+    k = device.start()
+    assert (k.fx, k.fy, k.cx, k.cy, k.width, k.height) == (600.0, 601.0, 319.2, 240.8, 640, 480)
+    assert rs.calls[0] == ("start", [("device", "123"), ("depth", 640, 480, "z16", 30)])
+    frame = device.read()
+    assert frame.depth_mm.dtype == np.uint16 and frame.depth_mm.tolist() == [[0, 1000], [1234, 6554]]
+    assert frame.time == pytest.approx(1.2345)
+    device.stop()
+    assert rs.calls[-1] == ("stop",)
+
+    millimetres = RealSenseDevice(rs=fake_realsense(0.001, raw))
+    millimetres.start()
+    assert millimetres.read().depth_mm.tolist() == raw.tolist()
+
+
+def test_realsense_without_pyrealsense2_says_how_to_install_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # makes `import pyrealsense2` fail
+    with pytest.raises(SourceError, match=r"pip install 'tofmocap\[realsense\]'"):
+        realsense_source()
