@@ -263,6 +263,8 @@ def test_tum_folder_uses_depth_txt_times_scale_and_a_json_camera(tmp_path: Path)
     np.testing.assert_allclose(rec.timestamps, np.array(stamps) - stamps[0], atol=1e-6)
     assert meta["depth_scale_mm"] == 0.2 and meta["start_time"] == pytest.approx(stamps[0])
     assert rec.meta["sensor"] == "kinect"
+    convert(root, out, intrinsics=str(camera), fps=10.0)  # a given rate replaces depth.txt's times
+    np.testing.assert_allclose(load_recording(out).timestamps, [0.0, 0.1, 0.2])
 
 
 def test_png_folder_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -6,8 +6,9 @@ RGB-D benchmark saves 5000 units per metre, scale 0.2), 0 = no return. PNGs carr
 so the intrinsics come from the command line (`fx,fy,cx,cy`) or a small JSON file
 (`{"fx": .., "fy": .., "cx": .., "cy": ..}`, optionally `depth_scale`, `fps`, `sensor`), by
 default `intrinsics.json` in the folder. Frame times come from a TUM-style `depth.txt`
-("timestamp path" per line, `#` comments) in the folder or its parent when there is one,
-otherwise from the frame rate; the first frame is time 0 (its original time goes to meta).
+("timestamp path" per line, `#` comments) in the folder or its parent when there is one and
+`fps` is not passed, otherwise from `fps` (else the JSON's, else 30); the first frame is time 0
+(its original time goes to meta).
 """
 
 from __future__ import annotations
@@ -122,9 +123,8 @@ def scan_png_folder(
     if not paths:
         raise FormatError(f"{folder} holds no .png files.")
     scale = depth_scale_mm if depth_scale_mm is not None else camera.get("depth_scale", default_scale)
-    rate = fps if fps is not None else camera.get("fps")
-    if stamps is None:
-        rate = float(rate) if rate is not None else 30.0
+    if stamps is None or fps is not None:  # --fps replaces depth.txt's times
+        rate = float(fps if fps is not None else camera.get("fps", 30.0))
         if not rate > 0:
             raise FormatError(f"the frame rate must be positive, not {rate}.")
         times = np.arange(len(paths)) / rate
@@ -135,8 +135,7 @@ def scan_png_folder(
             raise FormatError(f"depth.txt times must increase but entry {bad} does not ({stamps[bad]}).")
         start = float(stamps[0])
         times = stamps - start
-        if rate is None:
-            rate = (len(times) - 1) / times[-1] if len(times) > 1 else 30.0
+        rate = (len(times) - 1) / times[-1] if len(times) > 1 else float(camera.get("fps", 30.0))
     if not float(scale) > 0:
         raise FormatError(f"the depth scale must be positive millimetres per unit, not {scale}.")
     k = tuple(float(camera[key]) for key in ("fx", "fy", "cx", "cy"))
