@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tracker.body import JOINT_NAMES, BodyModel
+from tracker.body import JOINT_NAMES, BodyModel, dof_index
 from tracker.bvh import load_motion
 from tracker.recording import save_recording
 from tracker.render import Camera, ErrorModel, make_renderer
@@ -183,6 +183,180 @@ def place_motion(names: tuple[str, ...], positions: np.ndarray, scene: Scene) ->
 
 
 @dataclass(frozen=True)
+class Box:
+    """A box resting in the room, sides along the floor axes; metres, world frame: `lateral_m`
+    to the camera's right, `distance_m` from the camera along the floor (both to its centre)."""
+
+    lateral_m: float
+    distance_m: float
+    width_m: float
+    height_m: float
+    depth_m: float
+    bottom_m: float = 0.0  # height of its underside above the floor
+
+
+@dataclass(frozen=True)
+class Bystander:
+    """A second person standing still in the room: clutter with a human shape, no ground truth."""
+
+    lateral_m: float
+    distance_m: float
+    height_m: float = 1.65
+    heading_deg: float = 0.0  # 0 faces the camera
+
+
+@dataclass(frozen=True)
+class Excursion:
+    """The subject moves sideways out of view and back: a root offset along the camera's x that
+    ramps up from frame `start` over `ramp` frames, holds `hold` frames, then ramps back."""
+
+    start: int
+    ramp: int
+    hold: int
+    lateral_m: float
+
+    def offsets(self, n: int) -> np.ndarray:
+        """(n,) sideways offset of each frame, metres."""
+        t = np.arange(n, dtype=np.float64)
+        up = np.clip((t - self.start + 1) / self.ramp, 0.0, 1.0)
+        down = np.clip((t - self.start - self.ramp - self.hold + 1) / self.ramp, 0.0, 1.0)
+        return self.lateral_m * (up - down)
+
+
+@dataclass(frozen=True)
+class Props:
+    """What a hard scene adds to a generated recording; the empty default adds nothing.
+
+    seated_frames > 0: the subject sits on a chair (a box made to fit) that long, then stands up
+    over `stand_up_frames` into the motion, which goes on from there.
+    """
+
+    boxes: tuple[Box, ...] = ()
+    bystander: Bystander | None = None
+    excursion: Excursion | None = None
+    seated_frames: int = 0
+    stand_up_frames: int = 12
+
+
+SEATED_HIP_FLEX_RAD = -1.45  # thighs forward, about level
+SEATED_KNEE_FLEX_RAD = 1.45  # shins about vertical
+SEAT_BELOW_HIP_M = 0.1  # from the hip joints down to the seat (flesh of the thigh)
+SEAT_AHEAD_OF_HIPS_M = 0.12  # the seat's centre lies under the thighs
+SEAT_BEHIND_M = 0.3  # seated this far behind where the motion stands: standing up steps forward
+
+
+def box_depths(boxes: tuple[Box, ...], scene: Scene, camera: Camera) -> np.ndarray:
+    """z depth (metres) of the nearest box at every pixel; 0 where the ray misses them all."""
+    rot, centre = scene.world_to_camera()
+    u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
+    rays_cam = np.stack(
+        [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u, float)], -1
+    )
+    rays = rays_cam @ rot  # world directions with unit camera z, so the ray parameter is z
+    best = np.full(u.shape, np.inf)
+    for box in boxes:  # slabs: the ray is inside the box between the largest entry and the smallest exit
+        x = -box.lateral_m  # world x points to the camera's left
+        lo = np.array([x - box.width_m / 2, box.bottom_m, box.distance_m - box.depth_m / 2])
+        hi = np.array([x + box.width_m / 2, box.bottom_m + box.height_m, box.distance_m + box.depth_m / 2])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (lo - centre) / rays, (hi - centre) / rays
+        enter = np.nanmax(np.minimum(t1, t2), axis=-1)
+        leave = np.nanmin(np.maximum(t1, t2), axis=-1)
+        hit = (enter <= leave) & (enter > 0)
+        best = np.where(hit & (enter < best), enter, best)
+    return np.where(np.isfinite(best), best, 0.0)
+
+
+def _nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per pixel the nearer of two depth images (0 = nothing there)."""
+    both = (a > 0) & (b > 0)
+    return np.where(both, np.minimum(a, b), np.maximum(a, b))
+
+
+def _camera_point(scene: Scene, lateral_m: float, height_m: float, distance_m: float) -> np.ndarray:
+    rot, centre = scene.world_to_camera()
+    return rot @ (np.array([-lateral_m, height_m, distance_m]) - centre)
+
+
+def _bystander_depth(person: Bystander, scene: Scene, renderer) -> np.ndarray:
+    """The still second person's depth image (0 where not seen), drawn with its own body."""
+    model = BodyModel(BodyShape.for_height(person.height_m))
+    position = _camera_point(scene, person.lateral_m, 1.0, person.distance_m)
+    state = model.standing_state(position=position, yaw=np.radians(person.heading_deg))
+    state = _stand_on_floor(model, state[None], scene)
+    renderer.set_mesh(model.display_mesh)
+    return renderer.render_depth(model.skin_matrices(state))[0]
+
+
+def sway_motion(model: BodyModel, scene: Scene, n: int) -> np.ndarray:
+    """N x D states of a person standing `scene.subject_distance_m` away, turned by
+    `scene.heading_deg`, swinging the arms and shifting weight: a motion without a clip, for
+    recordings short enough to generate in tests."""
+    position = _camera_point(scene, 0.0, 1.0, scene.subject_distance_m)
+    states = np.repeat(model.standing_state(position=position, yaw=np.radians(scene.heading_deg))[None], n, 0)
+    t = np.arange(n, dtype=np.float64)
+    states[:, dof_index("l_shoulder.rz")] += 0.5 * np.sin(t / 3)
+    states[:, dof_index("r_shoulder.rx")] -= 0.6 * (1 - np.cos(t / 4))
+    states[:, dof_index("r_elbow.flex")] += 0.5 * (1 - np.cos(t / 4))
+    states[:, dof_index("l_hip.rx")] -= 0.2 * (1 - np.cos(t / 5))
+    states[:, dof_index("l_knee.flex")] += 0.3 * (1 - np.cos(t / 5))
+    states[:, 0] += 0.05 * np.sin(t / 6)
+    return _stand_on_floor(model, states, scene)
+
+
+def _apply_path(model: BodyModel, states: np.ndarray, scene: Scene,
+                props: Props) -> tuple[np.ndarray, Box | None]:  # fmt: skip
+    """The subject's states with the props' seated start and excursion, and the chair if any."""
+    states = states.copy()
+    chair = None
+    if props.seated_frames > 0:
+        states, chair = _seated_start(model, states, scene, props.seated_frames, props.stand_up_frames)
+    if props.excursion is not None:
+        states[:, 0] += props.excursion.offsets(len(states))  # camera x is the floor's sideways axis
+    return states, chair
+
+
+def _seated_start(model: BodyModel, states: np.ndarray, scene: Scene, seated: int,
+                  stand_up: int) -> tuple[np.ndarray, Box]:  # fmt: skip
+    """Sit the subject for `seated` frames a little behind where the motion starts, then blend
+    into the motion over `stand_up` frames (rising and stepping forward), feet on the floor; a
+    chair is placed under the seated thighs."""
+    n = min(seated + stand_up, len(states))
+    rot, centre = scene.world_to_camera()
+    up = rot @ np.array([0.0, 1.0, 0.0])  # world up in camera coordinates
+    hip_l, hip_r = JOINT_NAMES.index("left_hip"), JOINT_NAMES.index("right_hip")
+    left = model.joints(states[:1])[0, hip_l] - model.joints(states[:1])[0, hip_r]
+    forward = np.cross(left, up)  # body x (left) cross y (up) is z (forward)
+    forward /= np.linalg.norm(forward)
+    sit = states[:n].copy()
+    for side in ("l", "r"):
+        sit[:, dof_index(f"{side}_hip.rx")] = SEATED_HIP_FLEX_RAD
+        sit[:, dof_index(f"{side}_hip.ry")] = 0.0
+        sit[:, dof_index(f"{side}_hip.rz")] = 0.0
+        sit[:, dof_index(f"{side}_knee.flex")] = SEATED_KNEE_FLEX_RAD
+        sit[:, dof_index(f"{side}_ankle.flex")] = 0.0
+    sit[:, 4:6] = 0.0  # root pitch and roll: upright on the chair
+    sit[:, :3] -= SEAT_BEHIND_M * forward
+    weight = np.clip((np.arange(n) - seated + 1) / max(stand_up, 1), 0.0, 1.0)
+    weight = weight * weight * (3 - 2 * weight)  # smooth start and end of standing up
+    blended = sit + weight[:, None] * (states[:n] - sit)
+    blended[:, 3] = states[:n, 3]  # the motion's heading (blending could wrap around)
+
+    def lowest(s: np.ndarray) -> np.ndarray:
+        return (skin_vertices(model.tracking_mesh, model.skin_matrices(s)) @ up).min(axis=1)
+
+    blended[:, :3] -= (lowest(blended) - lowest(states[:n]))[:, None] * up  # feet back on the floor
+    out = states.copy()
+    out[:n] = blended
+    hips = model.joints(blended[:1])[0, [hip_l, hip_r]].mean(axis=0)
+    under_thighs = (hips + SEAT_AHEAD_OF_HIPS_M * forward) @ rot + centre  # world frame
+    hip_height = float(hips @ rot[:, 1] + centre[1])
+    chair = Box(lateral_m=-float(under_thighs[0]), distance_m=float(under_thighs[2]), width_m=0.5,
+                height_m=hip_height - SEAT_BELOW_HIP_M, depth_m=0.5)  # fmt: skip
+    return out, chair
+
+
+@dataclass(frozen=True)
 class ClipSpec:
     """One recording to generate: which clip, which stretch of it, where, and who."""
 
@@ -200,11 +374,15 @@ def generate(
     out_path: Path,
     sensor: SensorModel | None = None,
     backend: str = "gl",
+    props: Props | None = None,
 ) -> dict:
-    """Render one recording file per the contract; returns its meta dictionary."""
+    """Render one recording file per the contract; returns its meta dictionary.
+
+    `props` adds a hard scene's objects and path changes (see Props); without it the output
+    is exactly what it always was, byte for byte, which the bundled recordings rely on.
+    """
     sensor = sensor or SensorModel()
     scene = spec.scene
-    rng = np.random.default_rng(spec.seed)
     motion = load_motion(motion_dir / spec.clip, fps=sensor.fps)
     first = int(round(spec.start_s * sensor.fps))
     n = int(round(spec.duration_s * sensor.fps))
@@ -217,6 +395,38 @@ def generate(
     root_scale = _leg_length(model) / _motion_leg_length(motion)
     states = retarget(model, list(motion.names), landmarks, root_scale)
     states = _stand_on_floor(model, states, scene)
+    source = {
+        "source": f"synthetic from {spec.clip} (CMU mocap)",
+        "clip": spec.clip,
+        "clip_start_s": spec.start_s,
+    }
+    return render_recording(model, states, scene, sensor, out_path, spec.seed, source,
+                            amplitude=spec.amplitude, backend=backend, props=props)  # fmt: skip
+
+
+def render_recording(
+    model: BodyModel,
+    states: np.ndarray,
+    scene: Scene,
+    sensor: SensorModel,
+    out_path: Path,
+    seed: int,
+    source: dict,
+    amplitude: bool = True,
+    backend: str = "gl",
+    props: Props | None = None,
+) -> dict:
+    """Render the subject in `states` (N x D, standing on the floor) into a recording file.
+
+    `source` holds meta's "source" and any fields that say where the motion came from. With
+    `props`, meta also records them and `body_pixels`, the subject's visible pixels per frame,
+    and frames where none is visible get NaN ground truth (nothing there to track).
+    """
+    rng = np.random.default_rng(seed)
+    n = len(states)
+    chair = None
+    if props is not None:
+        states, chair = _apply_path(model, states, scene, props)
     intr = sensor.intrinsics()
     s = sensor.supersample
     hi = Camera(
@@ -229,37 +439,45 @@ def generate(
     )
     background = plane_depths(scene, hi)
     renderer = make_renderer(hi, ErrorModel(), backend=backend, batch=16)
+    if props is not None:
+        background = _nearest(background, box_depths(props.boxes + ((chair,) if chair else ()), scene, hi))
+        if props.bystander is not None:
+            background = _nearest(background, _bystander_depth(props.bystander, scene, renderer))
     renderer.set_mesh(model.display_mesh)
     depth = np.empty((n, sensor.height, sensor.width), np.uint16)
-    amplitude = np.empty_like(depth)
+    amplitude_images = np.empty_like(depth)
+    body_pixels = np.zeros(n, np.int64)
     skin = model.skin_matrices(states)
     for start in range(0, n, 16):
         body = renderer.render_depth(skin[start : start + 16])
         for k, z_body in enumerate(body):
-            clean = np.where(
-                (z_body > 0) & ((z_body < background) | (background == 0)), z_body, background
-            )
-            depth[start + k], amplitude[start + k] = measure(clean, hi, sensor, rng)
+            seen = (z_body > 0) & ((z_body < background) | (background == 0))
+            clean = np.where(seen, z_body, background)
+            depth[start + k], amplitude_images[start + k] = measure(clean, hi, sensor, rng)
+            body_pixels[start + k] = round(int(seen.sum()) / (s * s))
     renderer.close()
     meta = {
         "sensor": "SR4000 (simulated)",
         "fps": sensor.fps,
-        "source": f"synthetic from {spec.clip} (CMU mocap)",
-        "clip": spec.clip,
-        "clip_start_s": spec.start_s,
-        "seed": spec.seed,
+        **source,
+        "seed": seed,
         "scene": {k: v for k, v in asdict(scene).items() if k != "subject_shape"},
         "body_shape": json.loads(scene.subject_shape.to_json()),
         "sensor_model": asdict(sensor),
     }
+    gt = model.joints(states).astype(np.float32)
+    if props is not None:
+        meta["props"] = asdict(props)
+        meta["body_pixels"] = body_pixels.tolist()
+        gt[body_pixels == 0] = np.nan
     save_recording(
         out_path,
         depth=depth,
         intrinsics=intr,
         timestamps=np.arange(n) / sensor.fps,
         meta=meta,
-        amplitude=amplitude if spec.amplitude else None,
-        gt_joints=model.joints(states).astype(np.float32),
+        amplitude=amplitude_images if amplitude else None,
+        gt_joints=gt,
         gt_joint_names=np.array(JOINT_NAMES),
     )
     return meta
