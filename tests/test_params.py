@@ -36,9 +36,9 @@ def test_mistakes_are_named(text: str, words: str) -> None:
 
 def test_every_numeric_parameter_has_a_range_and_help() -> None:
     for group in (TrackerParams, *(type(getattr(TrackerParams(), n)) for n in
-                                   ("likelihood", "dynamics", "search", "init"))):
+                                   ("likelihood", "dynamics", "search", "init", "evidence"))):
         for f in dataclasses.fields(group):
-            if f.name in {"preprocess", "likelihood", "dynamics", "search", "init"}:
+            if dataclasses.is_dataclass(f.default_factory if callable(f.default_factory) else None):
                 continue
             meta = f.metadata
             assert meta.get("help"), f"{group.__name__}.{f.name} lacks help"

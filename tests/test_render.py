@@ -258,3 +258,29 @@ def test_real_body_mesh_renders_like_the_reference() -> None:
         np.testing.assert_allclose(gl.errors(matrices[:2]), ref.errors(matrices[:2]), rtol=0.01)
     for a, b in zip(want, got, strict=True):
         _assert_same_depth(a, b, min_overlap=1000)
+
+
+@pytest.mark.parametrize("window", [0, 1])
+def test_drawing_only_the_moving_parts_scores_like_the_whole_body(window: int) -> None:
+    from tracker.body import descendants, dof_index
+
+    model = BodyModel()
+    renderer = make_renderer(CAMERA, ErrorModel(truncation_m=0.1, window=window), "gl", batch=32)
+    renderer.set_mesh(model.tracking_mesh)
+    base = model.standing_state(position=(0.05, 0.1, 3.0), yaw=0.3)
+    moved = base.copy()
+    moved[dof_index("r_shoulder.rz")] += 0.8
+    renderer.set_observation(renderer.render_depth(model.skin_matrices(moved[None]))[0])
+    for name, parts in (("l_elbow.flex", descendants(6)), ("r_shoulder.rz", descendants(9)),
+                        ("r_knee.flex", descendants(16)), ("root.x", descendants(0))):
+        states = np.repeat(base[None], 24, axis=0)
+        states[:, dof_index(name)] += np.linspace(-0.6, 0.6, 24) * (0.2 if name == "root.x" else 1.0)
+        skin = model.skin_matrices(states)
+        full = renderer.errors(skin)
+        partial = renderer.errors_moving(skin, model.skin_matrices(base[None])[0], parts)
+        # Equal but for pixel centres exactly on an edge, where tile offsets round differently.
+        assert np.allclose(partial, full, rtol=2e-3, atol=0.11), name
+        assert np.ptp(full) > 1.0  # the moves really change the scores
+    # A full-body score afterwards is not affected by the still image of the last call.
+    assert np.allclose(renderer.errors(skin), full)
+    renderer.close()

@@ -48,6 +48,15 @@ PARTS = {name: i for i, name in enumerate(PART_NAMES)}
 PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 2, 4, 5, 6, 2, 8, 9, 10, 0, 12, 13, 0, 15, 16)
 
 
+def descendants(part: int) -> frozenset[int]:
+    """The part and every part below it in the chain: what moves when its joint turns."""
+    out = {part}
+    for b, parent in enumerate(PARENTS):  # parents come before their children
+        if parent in out:
+            out.add(b)
+    return frozenset(out)
+
+
 ARM_REST_ANGLE = np.deg2rad(45.0)  # below horizontal, in the rest pose
 # Body frame (x left, y up, z forward) -> camera frame (x right, y down, z forward) for a
 # subject standing upright facing a level camera.

@@ -44,14 +44,19 @@ class DepthLikelihood:
         self.subject_pixels = int(np.count_nonzero(z))
         self.renderer.set_observation(z)
 
-    def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
-        """Summed per-pixel errors (metres) of N poses."""
+    def errors(self, skin_matrices: np.ndarray, base: np.ndarray | None = None,
+               moving: frozenset[int] | None = None) -> np.ndarray:
+        """Summed per-pixel errors (metres) of N poses; poses that differ from the `base` skin
+        matrices only in the `moving` parts can say so, and the renderer draws the rest once."""
         self.evaluated += len(skin_matrices)
+        if base is not None and moving is not None:
+            return self.renderer.errors_moving(skin_matrices, base, moving)
         return self.renderer.errors(skin_matrices)
 
-    def log_likelihood(self, skin_matrices: np.ndarray) -> np.ndarray:
-        """log P(z | X) up to a constant for N poses -> (N,)."""
-        return -self.errors(skin_matrices) / self.params.scale_m
+    def log_likelihood(self, skin_matrices: np.ndarray, base: np.ndarray | None = None,
+                       moving: frozenset[int] | None = None) -> np.ndarray:
+        """log P(z | X) up to a constant for N poses -> (N,) (see `errors`)."""
+        return -self.errors(skin_matrices, base, moving) / self.params.scale_m
 
     def mean_pixel_error(self, error_sum: float) -> float:
         """Error per measured subject pixel: a scale-free sign of how well a pose fits."""

@@ -105,6 +105,9 @@ class TrackerParams:
     detect: bool = param(True, help="detect head, hands and feet each frame")
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")
+    smoothing: float = param(0.0, 0.0, 1.0, "", "causal smoothing of the output joints (one-euro); 0 = raw")
+    draw_moving_only: bool = param(True, help="per hypothesis draw only the parts a search step "
+                                   "moves, the rest once per step (same scores, faster)")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -130,6 +130,13 @@ class DepthRenderer(ABC):
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         """(N, B, 4, 4) skinning matrices -> (N,) float64 error sums (metres, see ErrorModel)."""
 
+    def errors_moving(
+        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
+    ) -> np.ndarray:
+        """`errors` of hypotheses that differ from the (B, 4, 4) `base` only in the matrices of
+        the bones in `moving`; the same numbers, cheaper where a renderer can draw the rest once."""
+        return self.errors(skin_matrices)
+
     @abstractmethod
     def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
         """(N, B, 4, 4) skinning matrices -> (N, H, W) float32 depth z, metres, 0 = no body."""

@@ -96,6 +96,7 @@ _ERROR_FS = """
 #version 330
 // BLOCK (pixels per side summed by one fragment) and WINDOW (ErrorModel.window) are #defined.
 uniform sampler2D depth;     // the atlas' window depth, 1 = nothing drawn
+uniform sampler2D still;     // W x H window depth of the parts no hypothesis moves, 1 = none
 uniform sampler2D observed;  // W x H subject depth z, metres, 0 = not subject
 uniform ivec2 image_size;
 uniform ivec2 tile_size;
@@ -104,15 +105,16 @@ uniform float truncation;
 
 out float error;
 
-float rendered_z(ivec2 p) {
-    float d = texelFetch(depth, p, 0).r;
+// The nearer of the tile's drawing and the still parts: what one draw of the whole body gives.
+float rendered_z(ivec2 origin, ivec2 local) {
+    float d = min(texelFetch(depth, origin + local, 0).r, texelFetch(still, local, 0).r);
     return d < 1.0 ? linear_z.x / (linear_z.y - d) : 0.0;
 }
 
 // ErrorModel's per-pixel error at tile-local pixel `local` of the tile starting at `origin`.
 float pixel_error(ivec2 origin, ivec2 local) {
     float zm = texelFetch(observed, local, 0).r;
-    float zr = rendered_z(origin + local);
+    float zr = rendered_z(origin, local);
     if (zr > 0.0 && zm > 0.0) {
         float d = abs(zr - zm);
 #if WINDOW > 0
@@ -120,7 +122,7 @@ float pixel_error(ivec2 origin, ivec2 local) {
             for (int dx = -WINDOW; dx <= WINDOW; ++dx) {
                 ivec2 q = local + ivec2(dx, dy);
                 if (all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, image_size))) {
-                    float zq = rendered_z(origin + q);
+                    float zq = rendered_z(origin, q);
                     if (zq > 0.0) d = min(d, abs(zq - zm));
                 }
             }
@@ -236,6 +238,7 @@ class _Atlas:
         )
         prog["depth"] = 1
         prog["observed"] = 2
+        prog["still"] = 3
         prog["image_size"] = (camera.width, camera.height)
         prog["tile_size"] = (layout.tile_w, layout.tile_h)
         prog["linear_z"] = _linear_z(camera)
@@ -266,6 +269,12 @@ class GLDepthRenderer(DepthRenderer):
                 self._depth_prog = self._make_depth_program()
                 self._observed = self.ctx.texture((camera.width, camera.height), 1, dtype="f4")
                 self._observed.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                self._still = self.ctx.depth_texture((camera.width, camera.height))
+                self._still.filter = (moderngl.NEAREST, moderngl.NEAREST)
+                self._still.compare_func = ""
+                self._still_fbo = self.ctx.framebuffer(depth_attachment=self._still)
+                self._still_fbo.clear(depth=1.0)
+                self._still_blank = True
         except Exception:  # e.g. a batch too big for the GPU: give the context back
             self.ctx.release()
             raise
@@ -273,6 +282,8 @@ class GLDepthRenderer(DepthRenderer):
         self._bones: moderngl.Texture | None = None
         self._mesh_objects: list[moderngl.Buffer | moderngl.Texture | moderngl.VertexArray] = []
         self._vao: moderngl.VertexArray | None = None
+        self._attributes: list[tuple[moderngl.Buffer, str, str]] = []
+        self._splits: dict[frozenset[int], tuple[moderngl.VertexArray, moderngl.VertexArray] | None] = {}
 
     def _make_depth_program(self) -> moderngl.Program:
         cam = self.camera
@@ -300,18 +311,36 @@ class GLDepthRenderer(DepthRenderer):
             vertices = ctx.buffer(np.ascontiguousarray(mesh.rest_vertices, np.float32))
             bones = ctx.buffer(np.ascontiguousarray(mesh.bone_indices, np.int32))
             weights = ctx.buffer(np.ascontiguousarray(mesh.bone_weights, np.float32))
-            index = ctx.buffer(np.ascontiguousarray(mesh.faces, np.int32))
-            self._vao = ctx.vertex_array(
-                self._depth_prog,
-                [
-                    (vertices, "3f", "in_position"),
-                    (bones, "4i", "in_bones"),
-                    (weights, "4f", "in_weights"),
-                ],
-                index_buffer=index,
-                index_element_size=4,
-            )
-            self._mesh_objects = [self._vao, index, vertices, bones, weights, self._bones]
+            self._attributes = [
+                (vertices, "3f", "in_position"),
+                (bones, "4i", "in_bones"),
+                (weights, "4f", "in_weights"),
+            ]
+            self._mesh_objects = [vertices, bones, weights, self._bones]
+            self._vao = self._faces_vao(mesh.faces)
+            self._splits = {}
+
+    def _faces_vao(self, faces: np.ndarray) -> moderngl.VertexArray:
+        """A vertex array drawing these faces of the current mesh (kept until the next mesh)."""
+        index = self.ctx.buffer(np.ascontiguousarray(faces, np.int32))
+        vao = self.ctx.vertex_array(self._depth_prog, self._attributes, index_buffer=index,
+                                    index_element_size=4)
+        self._mesh_objects += [vao, index]
+        return vao
+
+    def _split(self, moving: frozenset[int]) -> tuple[moderngl.VertexArray, moderngl.VertexArray] | None:
+        """(moving faces, still faces) for a set of moving bones: a face moves if any of its
+        vertices has weight on a moving bone. None when every face moves."""
+        if moving not in self._splits:
+            mesh = self.mesh
+            on_moving = np.isin(mesh.bone_indices, list(moving)) & (mesh.bone_weights > 0)
+            face_moves = on_moving.any(axis=1)[mesh.faces].any(axis=1)
+            if face_moves.all():
+                self._splits[moving] = None
+            else:
+                self._splits[moving] = (self._faces_vao(mesh.faces[face_moves]),
+                                        self._faces_vao(mesh.faces[~face_moves]))
+        return self._splits[moving]
 
     def set_observation(self, subject_depth: np.ndarray) -> None:
         super().set_observation(subject_depth)
@@ -320,12 +349,56 @@ class GLDepthRenderer(DepthRenderer):
 
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=True)
-        out = np.empty(len(m), np.float64)
         with self.ctx:
-            for start in range(0, len(m), self.batch):
-                chunk = m[start : start + self.batch]
-                out[start : start + len(chunk)] = self._score(self._atlas, chunk)
+            self._clear_still()
+            return self._score_batches(m, self._vao)
+
+    def errors_moving(
+        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
+    ) -> np.ndarray:
+        """The faces no hypothesis moves are drawn once, in `base`; per hypothesis only the
+        moving ones, and the error pass takes the nearer of the two depths."""
+        m = self._checked(skin_matrices, need_observation=True)
+        with self.ctx:
+            split = self._split(frozenset(moving))
+            if split is None:
+                self._clear_still()
+                return self._score_batches(m, self._vao)
+            moving_vao, still_vao = split
+            self._draw_still(self._checked(base[None], need_observation=False), still_vao)
+            return self._score_batches(m, moving_vao)
+
+    def _score_batches(self, m: np.ndarray, vao: moderngl.VertexArray) -> np.ndarray:
+        out = np.empty(len(m), np.float64)
+        for start in range(0, len(m), self.batch):
+            chunk = m[start : start + self.batch]
+            out[start : start + len(chunk)] = self._score(self._atlas, chunk, vao)
         return out
+
+    def _clear_still(self) -> None:
+        if not self._still_blank:
+            self._still_fbo.clear(depth=1.0)
+            self._still_blank = True
+
+    def _draw_still(self, base: np.ndarray, vao: moderngl.VertexArray) -> None:
+        """Depth-render the still faces in the base pose into the W x H still target."""
+        cam = self.camera
+        self._upload_bones(base)
+        prog = self._depth_prog
+        prog["tile_size"] = (cam.width, cam.height)
+        prog["tile_cols"] = 1
+        prog["atlas_size"] = (cam.width, cam.height)
+        self._still_fbo.use()
+        self._still_fbo.clear(depth=1.0)
+        self._still_blank = False
+        self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
+        self.ctx.front_face = "cw"
+        vao.render(moderngl.TRIANGLES, instances=1)
+
+    def _upload_bones(self, m: np.ndarray) -> None:
+        rows = np.ascontiguousarray(m[:, : self._n_bones, :3, :])
+        self._bones.write(rows, viewport=(0, 0, 3 * self._n_bones, len(m)))
+        self._bones.use(0)
 
     def errors_naive(self, skin_matrices: np.ndarray) -> np.ndarray:
         """`errors` one hypothesis at a time (draw, error pass, full readback): the baseline."""
@@ -333,7 +406,8 @@ class GLDepthRenderer(DepthRenderer):
         with self.ctx:
             if self._single is None:
                 self._single = self._make_atlas(1, 1)
-            return np.array([self._score(self._single, m[i : i + 1])[0] for i in range(len(m))])
+            self._clear_still()
+            return np.array([self._score(self._single, m[i : i + 1], self._vao)[0] for i in range(len(m))])
 
     def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=False)
@@ -344,7 +418,7 @@ class GLDepthRenderer(DepthRenderer):
         with self.ctx:
             for start in range(0, len(m), self.batch):
                 chunk = m[start : start + self.batch]
-                self._draw(self._atlas, chunk)
+                self._draw(self._atlas, chunk, self._vao)
                 d = np.frombuffer(self._atlas.depth.read(), np.float32).reshape(h, w)
                 d = layout.cut_tiles(d, len(chunk), cam.width, cam.height)
                 with np.errstate(divide="ignore"):
@@ -355,12 +429,10 @@ class GLDepthRenderer(DepthRenderer):
         """Release the GL context and everything made in it."""
         self.ctx.release()
 
-    def _draw(self, atlas: _Atlas, m: np.ndarray) -> None:
+    def _draw(self, atlas: _Atlas, m: np.ndarray, vao: moderngl.VertexArray) -> None:
         """Depth-render hypotheses m (n <= tiles, B, 4, 4) into atlas' tiles 0..n-1."""
         layout = atlas.layout
-        rows = np.ascontiguousarray(m[:, : self._n_bones, :3, :])
-        self._bones.write(rows, viewport=(0, 0, 3 * self._n_bones, len(m)))
-        self._bones.use(0)
+        self._upload_bones(m)
         prog = self._depth_prog
         prog["tile_size"] = (layout.tile_w, layout.tile_h)
         prog["tile_cols"] = layout.cols
@@ -370,11 +442,11 @@ class GLDepthRenderer(DepthRenderer):
         atlas.depth_fbo.clear(depth=1.0, viewport=(0, 0, layout.size[0], used_h))
         self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.front_face = "cw"  # outward CCW faces look clockwise with y down
-        self._vao.render(moderngl.TRIANGLES, instances=len(m))
+        vao.render(moderngl.TRIANGLES, instances=len(m))
 
-    def _score(self, atlas: _Atlas, m: np.ndarray) -> np.ndarray:
+    def _score(self, atlas: _Atlas, m: np.ndarray, vao: moderngl.VertexArray) -> np.ndarray:
         """Error sums of hypotheses m (n <= tiles): draw, error pass, read block sums."""
-        self._draw(atlas, m)
+        self._draw(atlas, m, vao)
         layout = atlas.layout
         used = (0, 0, layout.sums_size[0], layout.used_rows(len(m)))
         atlas.sums_fbo.viewport = used
@@ -382,6 +454,7 @@ class GLDepthRenderer(DepthRenderer):
         self.ctx.enable_only(moderngl.NOTHING)
         atlas.depth.use(1)
         self._observed.use(2)
+        self._still.use(3)
         atlas.fullscreen.render(moderngl.TRIANGLES, vertices=3)
         # Read back only the block rows in use: a small batch costs a small readback.
         part = atlas.readback[: used[3]]

@@ -14,9 +14,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tracker.body import DOFS, LOWER, PARENTS, PART_NAMES, UPPER
+from tracker.body import DOFS, LOWER, PARENTS, PART_NAMES, UPPER, descendants
 
 Objective = Callable[[np.ndarray], np.ndarray]  # N x D states -> N scores (higher is better)
+# The same scores for N states that differ from a base state only in the parts named: lets a
+# renderer draw the rest of the body once per batch instead of once per hypothesis.
+MovingObjective = Callable[[np.ndarray, np.ndarray, frozenset[int]], np.ndarray]
+
+
+def moving_parts(directions: list[np.ndarray]) -> frozenset[int]:
+    """Parts whose pose changes when the state moves along any of these directions."""
+    parts: set[int] = set()
+    for direction in directions:
+        for d in np.flatnonzero(direction):
+            parts |= descendants(DOFS[d].part)
+    return frozenset(parts)
 
 
 def _branch_of_part(part: int) -> str:
@@ -91,11 +103,13 @@ def hill_climb(
     pass_shrink: float = 1.0,
     limb_poses: bool = True,
     steps: list[list[Move]] | None = None,
+    moving_objective: MovingObjective | None = None,
 ) -> SearchResult:
     """Maximise `objective` from `start` by coordinate-wise grid search, inside joint limits.
 
     Each pass after the first narrows the grids by `pass_shrink`, so later passes refine.
-    With `limb_poses`, canonical whole-limb poses are tried first (see try_limb_poses).
+    With `limb_poses`, canonical whole-limb poses are tried first (see try_limb_poses). Given a
+    `moving_objective`, each step's batch is scored with it (the same numbers, cheaper).
     """
     steps = search_steps() if steps is None else steps
     half = np.array([coarse_trans if d.kind == "t" else coarse_rot for d in DOFS])
@@ -103,19 +117,24 @@ def hill_climb(
     best_score = float(objective(best[None])[0])
     result = SearchResult(best, best_score, [best_score], 1, [best[None]], [np.array([best_score])])
 
-    def score(states: np.ndarray) -> np.ndarray:
-        s = objective(states)
+    def score(states: np.ndarray, moving: frozenset[int] | None = None) -> np.ndarray:
+        if moving is not None and moving_objective is not None:
+            s = moving_objective(states, best, moving)
+        else:
+            s = objective(states)
         result.hypotheses += len(states)
         result.tried_states.append(states)
         result.tried_scores.append(s)
         return s
 
     if limb_poses:
-        best, best_score = try_limb_poses(score, best, best_score)
+        limbs = moving_parts([_unit(d) for dofs, _ in LIMB_LIBRARY for d in dofs])
+        best, best_score = try_limb_poses(lambda states: score(states, limbs), best, best_score)
+    step_parts = [moving_parts([m.direction for m in step]) for step in steps]
     for n_pass in range(max_passes):
         before = best_score
         narrowing = pass_shrink**n_pass
-        for step in steps:
+        for step, parts in zip(steps, step_parts, strict=True):
             for points, scale in ((coarse_points, 1.0), (fine_points, fine_fraction)):
                 if points == 0 or result.hypotheses >= max_hypotheses:
                     continue
@@ -126,7 +145,7 @@ def hill_climb(
                     [np.outer(narrowing * scale * half[m.dof] * offsets, m.direction) for m in step]
                 )
                 cands = np.clip(best + deltas, LOWER, UPPER)
-                s = score(cands)
+                s = score(cands, parts)
                 i = int(np.argmax(s))
                 combined, gains = best.copy(), 0
                 for j0 in range(0, len(cands), k):

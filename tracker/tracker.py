@@ -17,6 +17,7 @@ import numpy as np
 
 from tracker.association import Association, DetectionOutcome, associate
 from tracker.body import DOFS, JOINT_NAMES, N_DOF, BodyModel
+from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
@@ -61,6 +62,7 @@ class FrameResult:
     detections: list[Detection] = field(default_factory=list)  # head/hand/foot, best first
     evidence: list[DetectionOutcome] = field(default_factory=list)  # what association made of them
     joint_names: tuple[str, ...] = JOINT_NAMES
+    joint_confidence: np.ndarray = field(default_factory=lambda: np.zeros(16))  # (16,) 0..1
 
     @property
     def has_estimate(self) -> bool:
@@ -149,6 +151,7 @@ class Tracker:
         err = -loglik * self.params.likelihood.scale_m
         mean_err = lik.mean_pixel_error(err)
         rendered, residual = lik.residual(skin[0])
+        vertices = skin_vertices(self.model.tracking_mesh, skin)[0].astype(np.float32)
         unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
         if self.state is not None:
             self.velocity = wrap_yaw(best - self.state)
@@ -170,7 +173,7 @@ class Tracker:
             status=status,
             state=best.copy(),
             joints=self.model.joints(best[None], world[None])[0],
-            vertices=skin_vertices(self.model.tracking_mesh, skin)[0].astype(np.float32),
+            vertices=vertices,
             part_transforms=world,
             shape=self.model.shape,
             log_likelihood=loglik,
@@ -187,6 +190,8 @@ class Tracker:
             timings=timings,
             detections=detections,
             evidence=assoc.outcomes,
+            joint_confidence=joint_confidence(self.model.tracking_mesh, vertices, rendered, residual,
+                                              frame.intrinsics, assoc.outcomes, status == "lost"),
         )
 
     # --- parts ------------------------------------------------------------------------
@@ -248,6 +253,11 @@ class Tracker:
             score = lik.log_likelihood(model.skin_matrices(states))
             return score + prior_fn(states) if prior_fn is not None else score
 
+        def moving_objective(states: np.ndarray, base: np.ndarray, parts: frozenset[int]) -> np.ndarray:
+            skin = model.skin_matrices(states)
+            score = lik.log_likelihood(skin, base=model.skin_matrices(base[None])[0], moving=parts)
+            return score + prior_fn(states) if prior_fn is not None else score
+
         return hill_climb(
             objective,
             start,
@@ -262,6 +272,7 @@ class Tracker:
             pass_shrink=s.pass_shrink,
             limb_poses=s.limb_poses if limb_poses is None else limb_poses,
             steps=steps,
+            moving_objective=moving_objective if self.params.draw_moving_only else None,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
