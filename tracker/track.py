@@ -12,6 +12,7 @@ from tracker.params import TrackerParams
 from tracker.recording import Recording
 from tracker.results import TrackResult
 from tracker.shape import BodyShape
+from tracker.smoothing import smooth_joints
 from tracker.tracker import FrameResult, Tracker
 
 STAGES = ("preprocess", "detect", "search", "evidence", "finish")  # FrameResult.timings keys kept per frame
@@ -34,11 +35,16 @@ def track_recording(
     params: TrackerParams,
     on_frame: Callable[[FrameResult, float], None] | None = None,
 ) -> TrackResult:
-    """Track every frame; a frame without an estimate gets NaN rows, never an exception."""
+    """Track every frame; a frame without an estimate gets NaN rows, never an exception.
+
+    With `params.smoothing` > 0 the result's `joints` are the causally smoothed ones and the
+    tracker's own estimates are kept as `joints_raw`; FrameResult.joints are always raw.
+    """
     n = len(recording)
     joints = np.full((n, 16, 3), np.nan, np.float32)
     state = np.full((n, N_DOF), np.nan, np.float32)
     loglik = np.full(n, np.nan, np.float32)
+    confidence = np.zeros((n, 16), np.float32)
     seconds = np.zeros(n)
     hypotheses = np.zeros(n, np.int32)
     status = np.empty(n, dtype="<U10")
@@ -47,6 +53,7 @@ def track_recording(
     shape = None
     for i, (r, dt) in enumerate(track_frames(recording, params)):
         joints[i], state[i], loglik[i], seconds[i] = r.joints, r.state, r.log_likelihood, dt
+        confidence[i] = r.joint_confidence
         hypotheses[i], status[i] = r.n_hypotheses, r.status
         for k in STAGES:
             stages[k][i] = r.timings.get(k, 0.0)
@@ -60,6 +67,10 @@ def track_recording(
     # The body the estimates were made with (the automatic start fits it), for exporters that
     # rebuild the skeleton; the default body when the tracker never had an estimate.
     body = (shape or BodyShape()).to_json()
+    smoothed: dict[str, np.ndarray] = {}
+    if params.smoothing > 0:
+        smoothed = {"joints_raw": joints}
+        joints = smooth_joints(joints, recording.timestamps, params.smoothing).astype(np.float32)
     return TrackResult(
         joints=joints,
         frame_seconds=seconds,
@@ -67,6 +78,7 @@ def track_recording(
         log_likelihood=loglik,
         params=params.to_json(),
         extras={"hypotheses": hypotheses, "status": status, "body_shape": np.array(body),
+                "joint_confidence": confidence, **smoothed,
                 **{f"seconds_{k}": v for k, v in stages.items()},
                 **{f"detections_{k}": v for k, v in judged.items()}},
     )

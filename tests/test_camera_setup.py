@@ -1,0 +1,77 @@
+"""Camera set-up: floor, height, tilt and roll from the first frames; turned images; floor frame."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracker.camera_setup import estimate_setup, turn_images, turn_intrinsics, turn_matrix, turned_recording
+from tracker.recording import JOINT_NAMES, Intrinsics, Recording, load_recording
+from tracker.setups import still_recording
+from tracker.synth import Scene, SensorModel
+
+SENSOR = SensorModel(supersample=1)  # quick: the estimate does not need mixed edge pixels
+SETUPS = [  # height (m), tilt down (deg), quarter turns clockwise, subject distance (m)
+    (1.0, 0.0, 0, 3.2),
+    (0.5, -5.0, 0, 3.5),
+    (2.5, 30.0, 0, 2.8),
+    (1.0, 0.0, 1, 3.0),
+    (2.0, 20.0, 1, 3.0),
+    (1.2, 10.0, 3, 3.0),
+]
+
+
+def _recording(tmp_path: Path, height: float, tilt: float, turns: int, distance: float) -> Recording:
+    scene = Scene(camera_height_m=height, camera_tilt_deg=tilt, subject_distance_m=distance,
+                  wall_distance_m=4.8)  # fmt: skip
+    path = tmp_path / "still.npz"
+    still_recording(path, scene, 3, seed=1, turns=turns, sensor=SENSOR, fine=False)
+    return load_recording(path)
+
+
+@pytest.mark.parametrize(("height", "tilt", "turns", "distance"), SETUPS)
+def test_height_tilt_and_roll_are_recovered(tmp_path: Path, height: float, tilt: float, turns: int,
+                                            distance: float) -> None:  # fmt: skip
+    setup = estimate_setup(_recording(tmp_path, height, tilt, turns, distance), n_frames=3)
+    assert setup is not None and setup.frames == 3
+    assert abs(setup.height_m - height) < 0.05, setup.height_m
+    assert abs(setup.tilt_deg - tilt) < 2.0, setup.tilt_deg
+    roll_error = (setup.roll_deg - 90.0 * turns + 180.0) % 360.0 - 180.0
+    assert abs(roll_error) < 2.0, setup.roll_deg
+    assert setup.quarter_turns == turns
+
+
+def test_the_floor_frame_stands_the_subject_up_below_the_camera(tmp_path: Path) -> None:
+    rec = _recording(tmp_path, 2.0, 20.0, 1, 3.0)
+    setup = estimate_setup(rec, n_frames=3)
+    floor = setup.to_floor(rec.frame(0).gt_joints)
+    assert np.allclose(setup.to_floor(np.zeros(3)), [0.0, setup.height_m, 0.0])
+    ankle, head = floor[JOINT_NAMES.index("left_ankle")], floor[JOINT_NAMES.index("head")]
+    assert 0.03 < ankle[1] < 0.15 and 1.45 < head[1] < 1.75, (ankle, head)
+    assert -3.1 < ankle[2] < -2.7 and abs(ankle[0]) < 0.3, ankle  # in front of the camera: -z
+    # Camera-frame joints are left as they are.
+    assert rec.frame(0).gt_joints[JOINT_NAMES.index("head"), 2] > 2.5
+
+
+def test_turned_images_intrinsics_and_points_agree() -> None:
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(1.0, 4.0, (6, 9))
+    k = Intrinsics(10.0, 12.0, 4.2, 2.7, 9, 6)
+    for turns in (1, 2, 3, -1):
+        turned_k = turn_intrinsics(k, turns)
+        points = k.backproject(depth)
+        expected = turn_images(np.moveaxis(points, -1, 0), turns)
+        expected = np.moveaxis(expected, 0, -1) @ turn_matrix(turns).T
+        np.testing.assert_allclose(turned_k.backproject(turn_images(depth, turns)), expected, atol=1e-9)
+    rec = Recording(depth=np.zeros((2, 6, 9), np.uint16), intrinsics=k, timestamps=np.arange(2.0),
+                    meta={}, gt_joints=rng.normal(size=(2, 16, 3)).astype(np.float32),
+                    gt_joint_names=JOINT_NAMES)  # fmt: skip
+    back = turned_recording(turned_recording(rec, 1), -1)
+    assert back.intrinsics == k
+    np.testing.assert_allclose(back.gt_joints, rec.gt_joints, atol=1e-6)
+
+
+def test_no_floor_in_view_gives_no_setup() -> None:
+    k = Intrinsics(100.0, 100.0, 20.0, 15.0, 40, 30)
+    rec = Recording(depth=np.zeros((3, 30, 40), np.uint16), intrinsics=k, timestamps=np.arange(3.0), meta={})
+    assert estimate_setup(rec) is None

@@ -1,0 +1,87 @@
+"""Per-joint confidence: high where the sensor sees a part that fits, low where it is hidden."""
+
+import numpy as np
+import pytest
+
+from tracker.association import DetectionOutcome
+from tracker.body import BodyModel, dof_index
+from tracker.confidence import DETECTION_CONFIDENCE, joint_confidence
+from tracker.detect import Detection
+from tracker.likelihood import DepthLikelihood
+from tracker.params import LikelihoodParams
+from tracker.recording import JOINT_NAMES, Intrinsics
+from tracker.skin import skin_vertices
+from tracker.synth import SensorModel
+
+SENSOR = SensorModel()
+INTR = Intrinsics(*SENSOR.intrinsics(), SENSOR.width, SENSOR.height)
+TRUNK = [JOINT_NAMES.index(n) for n in ("chest", "pelvis", "head", "neck")]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    model = BodyModel()
+    lik = DepthLikelihood(INTR, LikelihoodParams(), "gl", batch=4)
+    lik.set_mesh(model.tracking_mesh)
+    yield model, lik
+    lik.close()
+
+
+def _confidence(scene, truth: np.ndarray, estimate: np.ndarray, outcomes=(), lost=False) -> dict[str, float]:
+    """Confidence of `estimate` on a frame that shows `truth` (rendered, noise-free)."""
+    model, lik = scene
+    lik.set_frame(lik.renderer.render_depth(model.skin_matrices(truth[None]))[0])
+    skin = model.skin_matrices(estimate[None])[0]
+    rendered, residual = lik.residual(skin)
+    vertices = skin_vertices(model.tracking_mesh, skin)
+    conf = joint_confidence(model.tracking_mesh, vertices, rendered, residual, INTR, list(outcomes), lost)
+    assert conf.shape == (16,) and ((conf >= 0) & (conf <= 1)).all()
+    return dict(zip(JOINT_NAMES, conf, strict=True))
+
+
+def _side_on(model: BodyModel) -> np.ndarray:
+    """Turned 90 degrees, right side to the camera: the left arm and leg are behind the body."""
+    return model.standing_state(position=(0.0, 0.1, 3.0), yaw=np.pi / 2)
+
+
+def test_an_arm_hidden_behind_the_torso_gets_low_confidence(scene) -> None:
+    model, _ = scene
+    state = _side_on(model)
+    conf = _confidence(scene, state, state)
+    for j in ("left_elbow", "left_wrist", "left_knee", "left_ankle"):
+        assert conf[j] < 0.2, (j, conf[j])
+    for j in ("right_elbow", "right_wrist", "right_knee", "right_ankle", "chest", "pelvis", "head"):
+        assert conf[j] >= 0.8, (j, conf[j])
+
+
+def test_facing_the_camera_every_joint_is_confident(scene) -> None:
+    model, _ = scene
+    state = model.standing_state(position=(0.0, 0.1, 3.0))
+    state[dof_index("l_shoulder.rz")] = 1.2  # left arm out to the side
+    conf = _confidence(scene, state, state)
+    assert min(conf.values()) >= 0.8, conf
+
+
+def test_an_arm_where_the_sensor_sees_nothing_gets_low_confidence(scene) -> None:
+    model, _ = scene
+    truth = model.standing_state(position=(0.0, 0.1, 3.0))
+    estimate = truth.copy()
+    estimate[dof_index("l_shoulder.rz")] = 1.3  # raised in the estimate, down in the data
+    estimate[dof_index("l_elbow.flex")] = 0.8
+    conf = _confidence(scene, truth, estimate)
+    assert conf["left_wrist"] < 0.3 and conf["left_elbow"] < 0.5, conf
+    assert min(conf[JOINT_NAMES[j]] for j in TRUNK) >= 0.8, conf
+    assert conf["right_wrist"] >= 0.8, conf
+
+
+def test_a_confirmed_detection_vouches_for_a_hidden_hand_and_lost_halves(scene) -> None:
+    model, _ = scene
+    state = _side_on(model)
+    det = Detection("hand", (0.0, 0.0, 3.0), 0.9, (0, 0), (0.0, 1.0), 0.8)
+    seen = _confidence(scene, state, state, [DetectionOutcome(det, "accepted", "l_hand", 0.02)])
+    assert seen["left_wrist"] >= DETECTION_CONFIDENCE and seen["left_elbow"] < 0.2
+    rejected = _confidence(scene, state, state, [DetectionOutcome(det, "rejected", "l_hand", 0.4)])
+    assert rejected["left_wrist"] < 0.2
+    plain = _confidence(scene, state, state)
+    lost = _confidence(scene, state, state, lost=True)
+    assert lost["chest"] == pytest.approx(0.5 * plain["chest"])
