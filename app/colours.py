@@ -73,6 +73,11 @@ def error_colours(error_m: np.ndarray, worst_m: float = 0.2) -> np.ndarray:
     return out.astype(np.uint8)
 
 
+def confidence_colours(confidence: np.ndarray) -> np.ndarray:
+    """Per-joint confidence 0..1 -> red (a guess) through yellow to green (seen and fitting)."""
+    return error_colours(1.0 - np.asarray(confidence, np.float64), worst_m=1.0)
+
+
 def score_colours(scores: np.ndarray) -> np.ndarray:
     """Scores -> colours by their place between the worst (dark blue) and best (red) of them."""
     scores = np.asarray(scores, np.float64)

@@ -238,7 +238,9 @@ class SceneLayers:
         self._show(self.mesh, estimate and on["body mesh"])
 
         if estimate and on["skeleton"]:
-            self._set_spheres(self.joints, result.joints, 0.03, (250, 250, 250))
+            conf = getattr(result, "joint_confidence", None)  # green trusted, red a guess
+            self._set_spheres(self.joints, result.joints, 0.03,
+                              (250, 250, 250) if conf is None else colours.confidence_colours(conf))
             self.bones.points = skeleton_segments(result.joints).astype(np.float32)
         self._show(self.joints, estimate and on["skeleton"])
         self._show(self.bones, estimate and on["skeleton"])

@@ -85,3 +85,12 @@ def test_a_confirmed_detection_vouches_for_a_hidden_hand_and_lost_halves(scene) 
     plain = _confidence(scene, state, state)
     lost = _confidence(scene, state, state, lost=True)
     assert lost["chest"] == pytest.approx(0.5 * plain["chest"])
+
+
+def test_the_debugger_colours_joints_green_when_confident_and_red_when_not() -> None:
+    from app.colours import confidence_colours
+
+    rgb = confidence_colours(np.array([1.0, 0.5, 0.0])).astype(int)
+    assert rgb[0][1] > 150 and rgb[0][0] < 100  # green
+    assert rgb[1][0] > 200 and rgb[1][1] > 200  # yellow
+    assert rgb[2][0] > 200 and rgb[2][1] < 100  # red
