@@ -3,7 +3,8 @@
 Detections carry only a position and a class. Those the current estimate already explains
 (its part is near) are pruned; the rest are expanded into correspondences (a hand detection may
 be either hand). Then, one at a time, the pose is moved to the detection by evidence
-propagation, hill-climbed from there, and kept only if the full objective beats the best so far,
+propagation, hill-climbed from there, and kept only if the full objective beats the best so far
+(by a margin, so that noise-level gains do not move limbs),
 so a false detection (on the floor, on the torso) costs a few hypotheses and changes nothing.
 """
 
@@ -72,6 +73,9 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
                  for a in by_label[det.label] if a.name not in skip]
         return sorted(found, key=lambda t: t[0])
 
+    def radius(det: Detection) -> float:
+        return params.prune_foot_m if det.label == "foot" else params.prune_m
+
     outcomes: list[DetectionOutcome] = []
     explained: set[str] = set()
     for det in detections:
@@ -79,7 +83,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
         dist, anchor = ranked[0]
         if det.score < params.min_score:
             outcomes.append(DetectionOutcome(det, "ignored", anchor.name, dist))
-        elif params.prune and dist < params.prune_m and anchor.name not in explained:
+        elif params.prune and dist < radius(det) and anchor.name not in explained:
             explained.add(anchor.name)
             outcomes.append(DetectionOutcome(det, "pruned", anchor.name, dist))
         else:
@@ -89,7 +93,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
     for out in sorted((o for o in outcomes if o.status == "pending"), key=lambda o: -o.detection.score):
         det = out.detection
         ranked = nearest(det, best, explained)
-        if params.prune and ranked and ranked[0][0] < params.prune_m:
+        if params.prune and ranked and ranked[0][0] < radius(det):
             # An accepted correspondence moved this detection's part onto it.
             out.status, out.part = "pruned", ranked[0][1].name
             explained.add(ranked[0][1].name)
@@ -101,7 +105,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
             moved = propagate(model, best, anchor, np.asarray(det.position), params)
             climbed = climb(moved.state, anchor)
             hypotheses += climbed.hypotheses
-            accepted = climbed.score > best_score
+            accepted = climbed.score > best_score + params.min_gain
             out.proposals.append(Proposal(anchor.name, moved.state, climbed.state, climbed.score,
                                           accepted, climbed.hypotheses))
             if accepted:

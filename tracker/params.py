@@ -66,7 +66,9 @@ class EvidenceParams:
 
     use: bool = param(True, help="use detections (off: the model-based tracker alone)")
     prune: bool = param(True, help="skip detections the current pose already explains")
-    prune_m: float = param(0.1, 0.01, 0.5, "m", "a detection this near its part is explained")
+    prune_m: float = param(0.1, 0.01, 0.5, "m", "a head or hand detection this near its part is explained")
+    prune_foot_m: float = param(0.18, 0.01, 0.5, "m", "the same for feet (toe or heel: less precise)")
+    min_gain: float = param(1.0, 0.0, 100.0, "nats", "a correspondence must raise the objective this much")
     min_score: float = param(0.5, 0.0, 1.0, "", "ignore detections the classifier scores lower")
     max_candidates: int = param(4, 0, 16, "", "correspondences tried per frame, best first")
     measurement_m: float = param(0.02, 0.002, 0.2, "m", "std of a detection's position")
