@@ -50,3 +50,22 @@ def test_plot_draws_both_trackers(tmp_path: Path) -> None:
     late = slice(int(900 * 0.8), 880)
     rows_red, rows_blue = np.nonzero(red[:, late])[0], np.nonzero(blue[:, late])[0]
     assert rows_red.mean() < rows_blue.mean() - 100
+
+
+def test_speed_bench_rows_and_table() -> None:
+    from tracker.bench_speed import _first, _merged, markdown, tracker_rates
+    from tracker.recording import load_recording
+
+    assert _merged({"a": 1, "g": {"x": 1, "y": 2}}, {"g": {"y": 3}}) == {"a": 1, "g": {"x": 1, "y": 3}}
+    rec = _first(load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz"), 3)
+    assert len(rec) == 3
+    rows = tracker_rates({"walk": rec}, TrackerParams(), {"model-based only": {"evidence": {"use": False}}})
+    (row,) = rows
+    assert row["frames"] == 3 and row["fps"] > 0 and row["hypotheses_per_frame"] > 100
+    assert row["median_stage_ms"]["search"] > 0 and row["median_stage_ms"]["evidence"] == 0
+    assert 0.0 <= row["p_at_10cm"] <= 1.0
+    report = {"renderer": [{"variant": "naive, whole body", "batch": 1, "hypotheses_per_s": 800.0,
+                            "speedup_vs_naive": 1.0}], "tracker": rows}
+    table = markdown(report).splitlines()
+    assert table[2] == "| naive, whole body | 800 | 1.00x |"
+    assert table[-1].startswith("| model-based only | ")
