@@ -75,3 +75,28 @@ def test_no_floor_in_view_gives_no_setup() -> None:
     k = Intrinsics(100.0, 100.0, 20.0, 15.0, 40, 30)
     rec = Recording(depth=np.zeros((3, 30, 40), np.uint16), intrinsics=k, timestamps=np.arange(3.0), meta={})
     assert estimate_setup(rec) is None
+
+
+def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Path, capsys) -> None:
+    from tracker.camera_setup import main
+    from tracker.results import TrackResult, save_result
+
+    scene = Scene(camera_height_m=1.5, camera_tilt_deg=12.0, subject_distance_m=3.0, wall_distance_m=4.8)
+    still_recording(tmp_path / "rec.npz", scene, 3, seed=2, sensor=SENSOR, fine=False)
+    rec = load_recording(tmp_path / "rec.npz")
+    joints = rec.gt_joints.copy()
+    joints[1] = np.nan  # a frame without an estimate
+    result = TrackResult(joints=joints, frame_seconds=np.ones(3), state=np.zeros((3, 45)),
+                         log_likelihood=np.zeros(3), params="{}")  # fmt: skip
+    save_result(tmp_path / "res.npz", result)
+    assert main([str(tmp_path / "rec.npz"), "--result", str(tmp_path / "res.npz"), "--out",
+                 str(tmp_path / "floor.csv")]) == 0  # fmt: skip
+    words = capsys.readouterr().out.split()
+    assert words[0] == "camera" and abs(float(words[1]) - 1.5) < 0.05 and abs(float(words[7]) - 12.0) < 2.0
+    lines = (tmp_path / "floor.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    assert header[:3] == ["frame", "time_s", "estimated"] and len(lines) == 4
+    head_y = header.index("head_y")
+    assert [line.split(",")[2] for line in lines[1:]] == ["1", "0", "1"]
+    assert 1.45 < float(lines[1].split(",")[head_y]) < 1.75 and lines[2].split(",")[head_y] == ""
+    assert main([str(tmp_path / "missing.npz")]) == 2

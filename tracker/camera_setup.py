@@ -7,33 +7,40 @@ pixel) and lets results be given in a floor-aligned frame (`floor_frame`): y up,
 floor below the camera, x the camera's right and z back towards the camera, both level. The
 contract's camera-frame joints are never changed; the floor frame is an extra view of them.
 
-The floor is searched with preprocessing's RANSAC from four priors for "up" (the image's up,
-right, down and left, so any roll near a quarter turn and tilts up to 50 degrees); a candidate
-must be a plane the subject stands on (its lowest points near it), and of those the plane with
-most inliers wins. Frames vote; the winner is refitted on its inliers of all frames.
+The floor is searched by preprocessing's own floor fit in the image turned by each quarter turn
+(so any roll near one, and tilts up to 50 degrees); a candidate must be a plane the subject
+stands on, and of those the one with most inliers off the subject and the walls wins. Frames
+vote on the turn; the winner is refitted along the rays on its inliers of all frames.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from pathlib import Path
 
+import cv2
 import numpy as np
 
+from tracker.export_csv import joints_csv
 from tracker.params import TrackerParams
 from tracker.preprocess import PreprocessParams, preprocess
-from tracker.recording import Frame, Intrinsics, Recording
-from tracker.results import TrackResult
+from tracker.recording import Frame, Intrinsics, Recording, RecordingError, load_recording
+from tracker.results import ResultError, TrackResult, load_result
 from tracker.track import track_recording
 
-UP_PRIORS = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (-1.0, 0.0, 0.0))  # roll 0, 90, 180, 270
-PRIOR_CONE_DEG = 50.0
+PRIOR_CONE_DEG = 50.0  # floor normals this far from the (turned) image's up are searched
 TOUCH_M = 0.25  # the subject's lowest points (1st percentile) this near a plane: it stands on it ...
-STANDING_M = 1.0  # ... and its highest (99th percentile) this far above it
-REFIT_INLIER_M = 0.04  # a far floor seen at a grazing angle is noisy: 4 cm across at 4 m (SR4000)
+STANDING_M = 1.0  # ... and its highest (99th percentile) this far above it ...
+AXIS_DEG = 35.0  # ... and its long axis at most this far from the plane's normal
+INLIER_M = 0.04  # a far floor seen at a grazing angle is noisy: 4 cm across at 4 m (SR4000)
+REFIT_BANDS_M = (0.12, 0.08, 0.06, 0.04)  # the refit narrows its inlier band: a start off by a few cm
+WALL_MARGIN_M = 0.15  # points this near a wall are left out of the floor: mixed pixels at its base
+ROBUST_M = 0.02  # residual scale of the refit's Cauchy weights: stray points count little
 RANSAC_ITERATIONS = 256  # the floor may be a thin strip at the image's edge: few random triples hit it
-MIN_INLIER_FRACTION = 0.03  # of the whole image's points; candidates are checked by the subject instead
 ONE_TURN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 """Camera-frame points before -> after turning the image 90 degrees clockwise (np.rot90(k=-1))."""
 
@@ -93,7 +100,7 @@ def estimate_setup(frames: Iterable[Frame], n_frames: int = 5,
                    params: PreprocessParams | None = None) -> CameraSetup | None:  # fmt: skip
     """The set-up from the first `n_frames` frames that show a floor; None when none does."""
     params = params or PreprocessParams()
-    found: list[tuple[int, np.ndarray, np.ndarray]] = []  # (prior, plane, (3, N) valid points)
+    found: list[tuple[int, np.ndarray, np.ndarray]] = []  # (turns, plane, (3, N) floor-like points)
     for frame in frames:
         if len(found) >= n_frames:
             break
@@ -102,38 +109,48 @@ def estimate_setup(frames: Iterable[Frame], n_frames: int = 5,
             found.append(best)
     if not found:
         return None
-    votes = np.bincount([f[0] for f in found], minlength=len(UP_PRIORS))
-    winner = int(np.argmax(votes))
-    planes = [plane for prior, plane, _ in found if prior == winner]
-    clouds = [cloud for prior, _, cloud in found if prior == winner]
+    winner = int(np.argmax(np.bincount([f[0] for f in found], minlength=4)))
+    planes = [plane for turns, plane, _ in found if turns == winner]
+    clouds = [cloud for turns, _, cloud in found if turns == winner]
     plane = max(planes, key=lambda pl: sum(_inliers(pl, c).sum() for c in clouds))
     plane = _refit(plane, clouds)
     return CameraSetup(plane, len(found))
 
 
 def _floor_of_frame(frame: Frame, params: PreprocessParams) -> tuple[int, np.ndarray, np.ndarray] | None:
-    """The best floor candidate of one frame: (prior index, plane, (3, N) points that may be
-    floor: valid, not the subject (its feet) and not on a background plane (a wall's base))."""
-    cloud = frame.intrinsics.backproject(frame.depth).reshape(-1, 3).T.astype(np.float64)
-    best: tuple[float, int, np.ndarray, np.ndarray] | None = None
-    for i, prior in enumerate(UP_PRIORS):
-        p = replace(params, floor_up=prior, floor_max_tilt_deg=PRIOR_CONE_DEG, floor_search_fraction=1.0,
-                    floor_ransac_iterations=RANSAC_ITERATIONS, floor_min_inlier_fraction=MIN_INLIER_FRACTION)
-        pre = preprocess(frame, p)
+    """The best floor candidate of one frame: (quarter turns, plane, (3, N) points that may be
+    floor: valid, not the subject (its feet) and not on a wall), in the frame's camera."""
+    best: tuple[int, int, np.ndarray, np.ndarray] | None = None
+    for turns in range(4):
+        # Turned upright for this roll, the floor is searched in the lower image as the tracker does.
+        upright = replace(frame, depth=turn_images(frame.depth, -turns), amplitude=None, gt_joints=None,
+                          intrinsics=turn_intrinsics(frame.intrinsics, -turns))  # fmt: skip
+        pre = preprocess(upright, replace(params, floor_max_tilt_deg=PRIOR_CONE_DEG,
+                                          floor_ransac_iterations=RANSAC_ITERATIONS))  # fmt: skip
         plane = pre.floor_plane
-        if plane is None:
+        if plane is None or (len(pre.points) and not _stands_on(pre.points, plane)):
             continue
-        if len(pre.points):
-            low, high = np.percentile(pre.points @ plane[:3] + plane[3], [1.0, 99.0])
-            if low > TOUCH_M or high < STANDING_M:
-                continue  # nobody stands on it: a wall, a ceiling, a plane through the body
-        free = (pre.valid & ~pre.subject_mask).ravel()
+        cloud = upright.intrinsics.backproject(upright.depth).reshape(-1, 3).T.astype(np.float64)
+        near_subject = cv2.dilate(pre.subject_mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        free = (pre.valid & ~near_subject).ravel()  # feet, and the mixed pixels around them
         for wall in pre.background_planes:
-            free &= np.abs(wall[:3] @ cloud + wall[3]) >= params.background_inlier_m
-        score = float(_inliers(plane, cloud[:, pre.valid.ravel()]).mean())
+            free &= np.abs(wall[:3] @ cloud + wall[3]) >= WALL_MARGIN_M
+        back = turn_matrix(turns)  # the upright camera's points -> this camera's
+        score = int(_inliers(plane, cloud[:, free]).sum())
         if best is None or score > best[0]:
-            best = (score, i, plane, cloud[:, free])
+            best = (score, turns, np.append(back @ plane[:3], plane[3]), back @ cloud[:, free])
     return None if best is None else best[1:]
+
+
+def _stands_on(points: np.ndarray, plane: np.ndarray) -> bool:
+    """Whether the subject's (N, 3) points stand on the plane: the lowest near it, the highest
+    well above it, and the body's long axis along its normal (not a wall, a ceiling, or a plane
+    cutting the corner of floor and wall)."""
+    low, high = np.percentile(points @ plane[:3] + plane[3], [1.0, 99.0])
+    spread = points - points.mean(axis=0)
+    axis = np.linalg.eigh(spread.T @ spread)[1][:, -1]
+    upright = abs(axis @ plane[:3]) > math.cos(math.radians(AXIS_DEG))
+    return bool(low < TOUCH_M and high > STANDING_M and upright)
 
 
 def _refit(plane: np.ndarray, clouds: list[np.ndarray]) -> np.ndarray:
@@ -146,20 +163,21 @@ def _refit(plane: np.ndarray, clouds: list[np.ndarray]) -> np.ndarray:
     weighted by its squared incidence cosine, since grazing returns are the noisiest.
     """
     plane = plane / np.linalg.norm(plane[:3])
-    for _ in range(3):
-        pts = np.concatenate([c[:, _inliers(plane, c)] for c in clouds], axis=1)
+    for band in REFIT_BANDS_M:
+        pts = np.concatenate([c[:, _inliers(plane, c, band)] for c in clouds], axis=1)
         if pts.shape[1] < 3:
             break
         rays = pts / pts[2]
         cosine = np.abs(plane[:3] @ rays) / np.linalg.norm(rays, axis=0)
-        coef = np.linalg.lstsq((rays * cosine).T, cosine / pts[2], rcond=None)[0]
+        weight = cosine / np.sqrt(1.0 + ((plane[:3] @ pts + plane[3]) / ROBUST_M) ** 2)  # Cauchy
+        coef = np.linalg.lstsq((rays * weight).T, weight / pts[2], rcond=None)[0]
         plane = np.append(-coef, 1.0) / np.linalg.norm(coef)
     return plane
 
 
-def _inliers(plane: np.ndarray, cloud: np.ndarray) -> np.ndarray:
-    """(N,) bool: points of a (3, N) cloud within REFIT_INLIER_M of the plane."""
-    return np.abs(plane[:3] @ cloud + plane[3]) < REFIT_INLIER_M
+def _inliers(plane: np.ndarray, cloud: np.ndarray, band: float = INLIER_M) -> np.ndarray:
+    """(N,) bool: points of a (3, N) cloud within `band` of the plane."""
+    return np.abs(plane[:3] @ cloud + plane[3]) < band
 
 
 def turn_matrix(turns: int) -> np.ndarray:
@@ -204,3 +222,46 @@ def track_with_setup(rec: Recording, params: TrackerParams, setup: CameraSetup) 
     extras = {k: (v @ back).astype(np.float32) if k == "joints_raw" else v for k, v in result.extras.items()}
     extras.update(camera_turns=np.array(turns), floor_plane=setup.floor_plane)
     return replace(result, joints=(result.joints @ back).astype(np.float32), extras=extras)
+
+
+def floor_frame_csv(rec: Recording, result: TrackResult, setup: CameraSetup) -> str:
+    """A result's joints in the set-up's floor frame as CSV (the columns of the joint export)."""
+    joints = setup.to_floor(result.joints.astype(np.float64))
+    return joints_csv(joints, rec.timestamps - rec.timestamps[0],
+                      {"estimated": list(np.isfinite(joints).all(axis=(1, 2)).astype(int))})  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m tracker.camera_setup RECORDING [--result RESULT --out CSV]`: print the set-up;
+    with a result, write its joints in the floor frame."""
+    parser = argparse.ArgumentParser(prog="python -m tracker.camera_setup", description=main.__doc__)
+    parser.add_argument("recording")
+    parser.add_argument("--frames", type=int, default=5, help="frames with a floor to estimate from")
+    parser.add_argument("--result", help="a track result of the recording")
+    parser.add_argument("--out", help="CSV of the result's joints in the floor frame")
+    args = parser.parse_args(argv)
+    try:
+        rec = load_recording(args.recording)
+        result = load_result(args.result) if args.result else None
+    except (RecordingError, ResultError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    setup = estimate_setup(rec, args.frames)
+    if setup is None:
+        print(f"No floor found in {args.recording}; the set-up needs the floor and the person in view.",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    print(f"camera {setup.height_m:.3f} m above the floor, tilted {setup.tilt_deg:+.2f} deg down, "
+          f"roll {setup.roll_deg:+.2f} deg (from {setup.frames} frames)")  # fmt: skip
+    if result is not None:
+        if len(result) != len(rec):
+            print(f"The result has {len(result)} frames but the recording {len(rec)}.", file=sys.stderr)
+            return 2
+        out = Path(args.out) if args.out else Path(args.result).with_suffix(".floor.csv")
+        out.write_text(floor_frame_csv(rec, result, setup))
+        print(f"wrote {out}: joints in the floor frame (x right, y up, z towards the camera, metres)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
