@@ -195,6 +195,13 @@ class Debugger:
             self.frame_index = int(np.clip(index, 0, len(self.recording) - 1))
         self._wake.set()
 
+    def draw_now(self, index: int) -> None:
+        """Show frame `index` at once on the calling thread, through the same path as playback
+        (scene, panels, plots, stats): for soak runs and scripts that cannot wait for its clock."""
+        with self._lock:
+            self.frame_index = int(np.clip(index, 0, len(self.recording) - 1))
+            self._refresh(time.monotonic())
+
     def set_params(self, params: TrackerParams) -> None:
         """New parameters for the running tracker (from its next frame on)."""
         self.session.set_params(params)

@@ -31,6 +31,7 @@ INVALID, BACKGROUND, FLOOR, SUBJECT = 0, 1, 2, 3
 _NEIGHBOURS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 _MERGE_WINDOW = (5, 5)  # neighbours up to 2 px away: across one cut pixel
 _MERGE_ROUNDS = 3  # an occluder in front of an occluder (hand on forearm on torso)
+MAX_RANSAC = 4096  # most RANSAC points and iterations: a (points x planes) float array stays < 150 MB
 
 
 @dataclass(frozen=True)
@@ -106,9 +107,15 @@ class PreprocessParams:
     def __post_init__(self) -> None:
         if not 0 <= self.min_range_m < self.max_range_m:
             raise ValueError("PreprocessParams needs 0 <= min_range_m < max_range_m.")
-        if self.ransac_sample < 3 or min(self.floor_ransac_iterations,
-                                         self.background_ransac_iterations) < 1:  # fmt: skip
-            raise ValueError("PreprocessParams needs ransac_sample >= 3 and iterations >= 1.")
+        # RANSAC scores every sampled point against every hypothesis at once, so both are capped:
+        # ten million iterations, typed into the debugger, took all of the machine's memory.
+        if not 3 <= self.ransac_sample <= MAX_RANSAC or not all(
+            1 <= n <= MAX_RANSAC for n in (self.floor_ransac_iterations, self.background_ransac_iterations)
+        ):
+            raise ValueError(f"PreprocessParams needs 3 <= ransac_sample <= {MAX_RANSAC} and "
+                             f"1 <= iterations <= {MAX_RANSAC}.")  # fmt: skip
+        if self.seed < 0:
+            raise ValueError("PreprocessParams needs seed >= 0.")
         if not 0 < self.floor_search_fraction <= 1:
             raise ValueError("PreprocessParams needs 0 < floor_search_fraction <= 1.")
         if self.subject_min_height_m > self.subject_max_height_m:
