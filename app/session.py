@@ -16,9 +16,6 @@ import traceback
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-import numpy as np
-
-from tracker.dynamics import wrap_yaw
 from tracker.params import TrackerParams
 from tracker.recording import Recording
 from tracker.tracker import FrameResult, Tracker
@@ -208,21 +205,10 @@ class Session:
                     self._next = index + 1
 
     def _resumed_tracker(self, index: int, params: TrackerParams) -> Tracker:
-        """A tracker that continues from the stored result of the frame before `index`: its pose,
-        velocity, body and preprocessing; a fresh one (automatic start) when there is none.
-
-        Tracker has no resume method, so this sets its public state attributes directly."""
+        """A tracker that continues from the stored results of the frames before `index`; a fresh
+        one (automatic start) when there are none."""
         before = self.store.get(index - 1) if index > 0 else None
         if before is None:
             return Tracker(params)
-        prev = before.result
-        tracker = Tracker(params, shape=prev.shape)
-        tracker.previous = prev.preprocessed
-        if prev.has_estimate:
-            tracker.state = prev.state.copy()
-            earlier = self.store.get(index - 2) if index > 1 else None
-            if earlier is not None and earlier.result.has_estimate:
-                tracker.velocity = wrap_yaw(prev.state - earlier.result.state)
-            else:
-                tracker.velocity = np.zeros_like(prev.state)
-        return tracker
+        earlier = self.store.get(index - 2) if index > 1 else None
+        return Tracker.resume(params, before.result, None if earlier is None else earlier.result)

@@ -90,6 +90,18 @@ class Tracker:
         self.previous: Preprocessed | None = None
         self.lost_count = 0
 
+    @classmethod
+    def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
+        """A tracker that carries on after `last` (and `before` it, for the velocity) as if it had
+        tracked them: its pose, velocity, body and the preprocessing of the last frame."""
+        tracker = cls(params, shape=last.shape)
+        tracker.previous = last.preprocessed
+        if last.has_estimate:
+            tracker.state = last.state.copy()
+            if before is not None and before.has_estimate:
+                tracker.velocity = wrap_yaw(last.state - before.state)
+        return tracker
+
     def set_params(self, params: TrackerParams) -> None:
         """New settings for the coming frames; the renderer is rebuilt when its settings change."""
         old = self.params
