@@ -105,7 +105,8 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
     cache = out_dir / "recordings"
     cache.mkdir(exist_ok=True)
     trackers = variants(params, compare)
-    rows = []
+    rows: list[dict] = []
+    report = _write_report(out_dir, rows, trackers, params, compare)
     for spec in clip_specs(motion_dir, seconds):
         if clips and Path(spec.clip).stem not in clips:
             continue
@@ -120,6 +121,16 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
         print(f"{row['recording']:<36} " + "  ".join(
             f"{name} P@10cm {row[name]['p_at_10cm']:.3f} {row[name]['mean_error_mm']:6.1f} mm "
             f"{row[name]['fps']:.2f} fps" for name in trackers), flush=True)
+        report = _write_report(out_dir, rows, trackers, params, compare)  # after each: runs are long
+    if compare and rows:
+        hardest = min(rows, key=lambda r: r["model_based"]["p_at_10cm"])
+        plot_errors(hardest, out_dir / "compare_error.png")
+    return report
+
+
+def _write_report(out_dir: Path, rows: list[dict], trackers: dict[str, TrackerParams],
+                  params: TrackerParams, compare: bool) -> dict:
+    """The JSON and Markdown of the rows so far."""
     summary = {name: _overall(rows, name) for name in trackers}
     report = {"subject": asdict(bench_shape()), "params": params.to_dict(), "rows": rows,
               "overall": summary}
@@ -127,9 +138,6 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
     (out_dir / f"{stem}.json").write_text(json.dumps(report, indent=1))
     table = compare_table(rows, summary) if compare else markdown_table(rows, summary["tracker"])
     (out_dir / f"{stem}.md").write_text(table)
-    if compare and rows:
-        hardest = min(rows, key=lambda r: r["model_based"]["p_at_10cm"])
-        plot_errors(hardest, out_dir / "compare_error.png")
     return report
 
 
