@@ -69,3 +69,20 @@ def test_speed_bench_rows_and_table() -> None:
     table = markdown(report).splitlines()
     assert table[2] == "| naive, whole body | 800 | 1.00x |"
     assert table[-1].startswith("| model-based only | ")
+
+
+def test_runs_split_over_clips_merge_into_one_comparison(tmp_path: Path) -> None:
+    import json
+
+    from tracker.bench_track import merge_compare
+
+    runs = {"a": [_row("walk", 0.8, 0.9)], "b": [_row("reach", 0.6, 0.75), _row("jump", 0.7, 0.7)]}
+    for name, rows in runs.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "compare.json").write_text(
+            json.dumps({"params": TrackerParams().to_dict(), "rows": rows}))
+    report = merge_compare(tmp_path / "all", [tmp_path / "a", tmp_path / "b"])
+    assert [r["recording"] for r in report["rows"]] == ["jump", "reach", "walk"]
+    assert abs(report["overall"]["combined"]["p_at_10cm"] - (0.9 + 0.75 + 0.7) / 3) < 1e-12
+    assert (tmp_path / "all" / "compare_error.png").exists()
+    assert "| reach | 40 |" in (tmp_path / "all" / "compare.md").read_text()

@@ -184,8 +184,13 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         motion_dir = Path(args.motion_dir)
         if not motion_dir.is_dir():
             raise UserError(f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips")
-        result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
-                                 seconds=args.clip_seconds, clips=args.clip, compare=args.compare)
+        if args.merge:
+            from tracker.bench_track import merge_compare
+
+            result = merge_compare(out_dir, [Path(d) for d in args.merge])
+        else:
+            result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
+                                     seconds=args.clip_seconds, clips=args.clip, compare=args.compare)
     if args.json:
         print(json.dumps(result, indent=2))
 
@@ -262,6 +267,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--params", help="track: parameter JSON")
     bench.add_argument("--compare", action="store_true",
                        help="track: model-based against combined on every recording, and a plot")
+    bench.add_argument("--merge", nargs="+", metavar="DIR",
+                       help="track: combine the --compare runs written to these --out-dir folders")
     bench.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
     bench.add_argument("--json", action="store_true", help="also print the JSON")
     bench.set_defaults(func=_cmd_bench)

@@ -128,6 +128,19 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
     return report
 
 
+def merge_compare(out_dir: Path, parts: list[Path]) -> dict:
+    """One comparison from several runs' compare.json (runs split over clips to use more cores):
+    rows in clip order, the overall scores, the table and the plot of the hardest recording."""
+    reports = [json.loads((Path(d) / "compare.json").read_text()) for d in parts]
+    rows = sorted((r for rep in reports for r in rep["rows"]), key=lambda r: r["recording"])
+    params = TrackerParams.from_dict(reports[0]["params"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    report = _write_report(out_dir, rows, variants(params, True), params, True)
+    if rows:
+        plot_errors(min(rows, key=lambda r: r["model_based"]["p_at_10cm"]), out_dir / "compare_error.png")
+    return report
+
+
 def _write_report(out_dir: Path, rows: list[dict], trackers: dict[str, TrackerParams],
                   params: TrackerParams, compare: bool) -> dict:
     """The JSON and Markdown of the rows so far."""
