@@ -177,7 +177,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         from tracker.bench_speed import run_speed_bench
 
         result = run_speed_bench(out_dir, _load_params(args.params), frames=args.frames,
-                                 seconds=args.seconds)
+                                 seconds=args.seconds,
+                                 recordings=[Path(r) for r in args.recording] if args.recording else None)
     else:
         from tracker.bench_track import run_track_bench
 
@@ -262,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--out-dir", default=str(REPO / "bench_results"))
     bench.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
     bench.add_argument("--frames", type=int, default=20, help="speed: frames of each recording")
+    bench.add_argument("--recording", action="append",
+                       help="speed: a recording to use (repeatable; default: the bundled ones)")
     bench.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
     bench.add_argument("--clip", action="append", help="track: only this clip (file stem); repeatable")
     bench.add_argument("--params", help="track: parameter JSON")
