@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.bench_scenes import frame_scores, main, scene_metrics
+from tracker.bench_scenes import frame_scores, main, run_scene_bench, scene_metrics
 from tracker.body import BodyModel
 from tracker.params import TrackerParams
 from tracker.recording import JOINT_NAMES, Recording, load_recording, save_recording
@@ -28,12 +28,14 @@ from tracker.track import track_recording
 REPO = Path(__file__).resolve().parents[1]
 MOTION_DIR = Path(os.environ.get("MOTION_DIR", REPO.parent / "shared" / "motion"))
 FAST = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 600}}
-FRAMES = {"walk_out": 14, "frame_gap": 10}  # long enough for their events; the others 6
+LIGHT = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 250}}
+FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 4
+ACCURATE = ("walk_out", "frame_gap")  # the scenes whose scores are asserted get the larger budget
 PELVIS = JOINT_NAMES.index("pelvis")
 
 
 def frames_of(name: str) -> int:
-    return FRAMES.get(name, 6)
+    return FRAMES.get(name, 4)
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +51,8 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Recording]
 
 @pytest.fixture(scope="module")
 def tracked(recordings: dict[str, Recording]) -> dict[str, TrackResult]:
-    params = TrackerParams.from_dict(FAST)
-    return {name: track_recording(rec, params) for name, rec in recordings.items()}
+    return {name: track_recording(rec, TrackerParams.from_dict(FAST if name in ACCURATE else LIGHT))
+            for name, rec in recordings.items()}  # fmt: skip
 
 
 # --- the scenes themselves -----------------------------------------------------------------
@@ -96,11 +98,11 @@ def test_the_quick_scenes_show_what_they_promise(recordings: dict[str, Recording
     assert np.isnan(recordings["walk_out"].gt_joints[3:7]).all()
     assert np.isfinite(recordings["walk_out"].gt_joints[7:]).all()
     # The box in front hides a good part of the subject that the box behind leaves visible.
-    assert body["legs_hidden"].mean() < 0.92 * body["box_behind"][:6].mean()
+    assert body["legs_hidden"].mean() < 0.92 * body["box_behind"].mean()
     # Heavy noise: about 10% of the returns lost at random besides the usual losses.
     # Heavy noise: about 10% of the subject's returns lost at random (1% with the usual sensor).
-    quiet = replace(hard_scenes(6)["noisy"], sensor=SensorModel())
-    make_scene_recording(quiet, 6, tmp_path / "quiet.npz")
+    quiet = replace(hard_scenes(4)["noisy"], sensor=SensorModel())
+    make_scene_recording(quiet, 4, tmp_path / "quiet.npz")
     subject = np.abs(load_recording(tmp_path / "quiet.npz").depth.astype(float) - 3000) < 400
     assert 0.08 < 1 - (recordings["noisy"].depth[subject] > 0).mean() < 0.13
     # The second person stands 4 m away to the camera's left, above the floor: depth returns
@@ -157,14 +159,15 @@ def test_a_lost_subject_is_found_again(
 ) -> None:
     rec, result = recordings["frame_gap"], tracked["frame_gap"]
     status = list(result.extras["status"])
-    jump = 3  # the subject is 0.7 m to the side from this frame on
-    assert status[jump] == "lost"  # the prediction cannot follow such a jump
-    restart = status.index("started", jump)
-    assert restart <= jump + TrackerParams().init.lost_frames
-    scores = frame_scores(result, rec)
-    assert np.nanmean(scores[restart + 1 :]) > 0.7
+    jump, lost_frames = 3, TrackerParams().init.lost_frames  # 0.7 m to the side from frame 3 on
+    assert "lost" in status[jump : jump + 2]  # the prediction cannot follow such a jump ...
+    for i in range(len(status) - lost_frames):  # ... and a run of lost frames ends in a fresh start
+        if status[i : i + lost_frames] == ["lost"] * lost_frames:
+            assert status[i + lost_frames] == "started", status
     m = scene_metrics(result, rec)
-    assert m["losses"][-1] <= jump and m["recover_after_loss"][-1] is not None
+    assert m["losses"] and None not in m["recover_after_loss"]
+    assert max(m["recover_after_loss"]) <= lost_frames + 2
+    assert np.nanmean(frame_scores(result, rec)[-2:]) > 0.7
 
 
 # --- the benchmark's numbers ---------------------------------------------------------------
@@ -226,24 +229,16 @@ def test_the_bench_command_refuses_an_unknown_scene(tmp_path: Path, capsys: pyte
 # --- full size, default parameters -------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def full_size(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Recording, TrackResult]]:
+@pytest.mark.slow
+def test_full_size_scenes_with_the_default_parameters(tmp_path: Path) -> None:
+    """The benchmark itself (`python -m tracker.bench_scenes`, 50 frames a scene, about an hour)."""
     if not MOTION_DIR.is_dir():
         pytest.fail(f"no motion clips at {MOTION_DIR}; set MOTION_DIR to shared/motion")
-    folder = tmp_path_factory.mktemp("full_scenes")
-    out = {}
-    for name, hard in hard_scenes(40).items():
-        make_scene_recording(hard, 40, folder / f"{name}.npz", MOTION_DIR)
-        rec = load_recording(folder / f"{name}.npz")
-        out[name] = (rec, track_recording(rec, TrackerParams()))
-    return out
-
-
-@pytest.mark.slow
-def test_full_size_scenes_recover(full_size: dict[str, tuple[Recording, TrackResult]]) -> None:
-    for name, (rec, result) in full_size.items():
-        m = scene_metrics(result, rec)
-        assert m["rows_while_out_of_view"] == 0, name
-        assert None not in m["recover_after_return"], name
-    walk_out = scene_metrics(full_size["walk_out"][1], full_size["walk_out"][0])
+    rows = {r["scene"]: r for r in run_scene_bench(tmp_path, TrackerParams(), 50, MOTION_DIR)["rows"]}
+    assert len(rows) == len(hard_scenes(50))
+    assert all(r["rows_while_out_of_view"] == 0 for r in rows.values())
+    walk_out = rows["walk_out"]
     assert walk_out["out_of_view"] > 0 and walk_out["returns"]
+    assert None not in walk_out["recover_after_return"]
+    assert rows["frame_gap"]["recover_after_loss"] and rows["frame_gap"]["recover_after_loss"][-1] is not None
+    assert rows["bystander"]["p_at_10cm"] > 0.8

@@ -159,7 +159,6 @@ def test_parameters_at_their_extremes_while_playing(server, tracked: Session, tm
                 if held != value:
                     refused += 1
                     assert "refused" in gui.message.content and path in gui.message.content
-            assert frames_shown(debugger, 0.05) >= 0
         assert tried > 80 and 0 < refused < tried
         assert frames_shown(debugger, 1.0) >= 5 and session.error is None
         # The numbers that size an allocation are refused at the top: the typed-in 1e9 would have

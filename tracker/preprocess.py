@@ -116,6 +116,8 @@ class PreprocessParams:
                              f"1 <= iterations <= {MAX_RANSAC}.")  # fmt: skip
         if self.seed < 0:
             raise ValueError("PreprocessParams needs seed >= 0.")
+        if not math.hypot(*self.floor_up) > 0 or not self.track_radius_m > 0:
+            raise ValueError("PreprocessParams needs a floor_up of non-zero length and track_radius_m > 0.")
         if not 0 < self.floor_search_fraction <= 1:
             raise ValueError("PreprocessParams needs 0 < floor_search_fraction <= 1.")
         if self.subject_min_height_m > self.subject_max_height_m:

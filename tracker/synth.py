@@ -23,7 +23,7 @@ import numpy as np
 from tracker.body import JOINT_NAMES, BodyModel, dof_index
 from tracker.bvh import load_motion
 from tracker.recording import save_recording
-from tracker.render import Camera, ErrorModel, make_renderer
+from tracker.render import Camera, DepthRenderer, ErrorModel, make_renderer
 from tracker.retarget import retarget
 from tracker.shape import BodyShape
 from tracker.skin import skin_vertices
@@ -278,7 +278,7 @@ def _camera_point(scene: Scene, lateral_m: float, height_m: float, distance_m: f
     return rot @ (np.array([-lateral_m, height_m, distance_m]) - centre)
 
 
-def _bystander_depth(person: Bystander, scene: Scene, renderer) -> np.ndarray:
+def _bystander_depth(person: Bystander, scene: Scene, renderer: DepthRenderer) -> np.ndarray:
     """The still second person's depth image (0 where not seen), drawn with its own body."""
     model = BodyModel(BodyShape.for_height(person.height_m))
     position = _camera_point(scene, person.lateral_m, 1.0, person.distance_m)
