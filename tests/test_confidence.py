@@ -5,7 +5,7 @@ import pytest
 
 from tracker.association import DetectionOutcome
 from tracker.body import BodyModel, dof_index
-from tracker.confidence import DETECTION_CONFIDENCE, joint_confidence
+from tracker.confidence import DETECTION_CONFIDENCE, joint_confidence, joint_evidence
 from tracker.detect import Detection
 from tracker.likelihood import DepthLikelihood
 from tracker.params import LikelihoodParams
@@ -27,16 +27,26 @@ def scene():
     lik.close()
 
 
-def _confidence(scene, truth: np.ndarray, estimate: np.ndarray, outcomes=(), lost=False) -> dict[str, float]:
-    """Confidence of `estimate` on a frame that shows `truth` (rendered, noise-free)."""
+def _posed(scene, truth: np.ndarray, estimate: np.ndarray) -> tuple:
+    """What the tracker hands confidence for `estimate` on a frame that shows `truth` (rendered,
+    noise-free): mesh, posed vertices, rendered depth, residual."""
     model, lik = scene
     lik.set_frame(lik.renderer.render_depth(model.skin_matrices(truth[None]))[0])
     skin = model.skin_matrices(estimate[None])[0]
     rendered, residual = lik.residual(skin)
-    vertices = skin_vertices(model.tracking_mesh, skin)
-    conf = joint_confidence(model.tracking_mesh, vertices, rendered, residual, INTR, list(outcomes), lost)
+    return model.tracking_mesh, skin_vertices(model.tracking_mesh, skin), rendered, residual
+
+
+def _confidence(scene, truth: np.ndarray, estimate: np.ndarray, outcomes=(), lost=False) -> dict[str, float]:
+    conf = joint_confidence(*_posed(scene, truth, estimate), INTR, list(outcomes), lost)
     assert conf.shape == (16,) and ((conf >= 0) & (conf <= 1)).all()
     return dict(zip(JOINT_NAMES, conf, strict=True))
+
+
+def _evidence(scene, truth: np.ndarray, estimate: np.ndarray) -> dict[str, dict[str, float]]:
+    ev = joint_evidence(*_posed(scene, truth, estimate), INTR)
+    keys = ("seen", "offset", "missing")
+    return {key: dict(zip(JOINT_NAMES, getattr(ev, key), strict=True)) for key in keys}
 
 
 def _side_on(model: BodyModel) -> np.ndarray:
@@ -72,6 +82,33 @@ def test_an_arm_where_the_sensor_sees_nothing_gets_low_confidence(scene) -> None
     assert conf["left_wrist"] < 0.3 and conf["left_elbow"] < 0.5, conf
     assert min(conf[JOINT_NAMES[j]] for j in TRUNK) >= 0.8, conf
     assert conf["right_wrist"] >= 0.8, conf
+
+
+def test_an_arm_swung_back_in_depth_shows_an_offset_and_leaves_pixels_over(scene) -> None:
+    model, _ = scene
+    truth = model.standing_state(position=(0.0, 0.1, 3.0))
+    truth[dof_index("l_shoulder.rz")] = 1.2  # out to the side
+    estimate = truth.copy()
+    estimate[dof_index("l_shoulder.ry")] += 0.5  # the same arm, swung back: the wrist 25 cm deeper
+    ev = _evidence(scene, truth, estimate)
+    assert ev["offset"]["left_elbow"] >= 0.05 and abs(ev["offset"]["right_elbow"]) < 0.01, ev["offset"]
+    assert ev["missing"]["left_wrist"] > 0.3 and ev["missing"]["right_wrist"] == 0.0, ev["missing"]
+    conf = _confidence(scene, truth, estimate)
+    assert conf["left_elbow"] < 0.2 and conf["left_wrist"] < 0.2 and conf["right_wrist"] >= 0.8, conf
+
+
+def test_an_arm_laid_over_the_torso_is_caught_by_the_pixels_left_over(scene) -> None:
+    model, _ = scene
+    truth = model.standing_state(position=(0.0, 0.1, 3.0))
+    truth[dof_index("r_shoulder.rx")] = -2.6  # raised forward and up
+    estimate = model.standing_state(position=(0.0, 0.1, 3.0))
+    estimate[dof_index("r_shoulder.rx")] = -0.6  # folded in front of the body
+    estimate[dof_index("r_elbow.flex")] = 1.6
+    ev = _evidence(scene, truth, estimate)
+    assert ev["missing"]["right_wrist"] > 1.0 and ev["missing"]["left_wrist"] == 0.0, ev["missing"]
+    conf = _confidence(scene, truth, estimate)
+    assert conf["right_elbow"] < 0.2 and conf["right_wrist"] < 0.2, conf
+    assert min(conf[j] for j in ("left_shoulder", "left_elbow", "left_wrist", "chest", "head")) >= 0.8, conf
 
 
 def test_a_confirmed_detection_vouches_for_a_hidden_hand_and_lost_halves(scene) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from tracker.association import DetectionOutcome
@@ -45,22 +46,40 @@ DETECTED_JOINTS: dict[str, tuple[str, ...]] = {
 }  # fmt: skip
 """Joints a confirmed detection of a part vouches for."""
 
+ARMS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    side: ((f"{s}_clavicle", f"{s}_upper_arm"), (f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist"))
+    for s, side in (("l", "left"), ("r", "right"))
+}
+"""Per arm: the parts at its root (where its reach is measured from) and the joints it carries."""
+
 FACING_COS = 0.3  # vertices seen more obliquely than about 73 degrees are not counted
 VISIBLE_M = 0.04  # rendered depth this near a vertex's depth: the vertex is what the pixel shows
 MATCH_M = 0.06  # measured depth this near the rendered one: the data agree with the part
-EVIDENCE_LOW, EVIDENCE_HIGH = 0.15, 0.55  # share of a joint's facing vertices seen and matched: 0 -> 1
+SEEN_LOW, SEEN_HIGH = 0.15, 0.55  # share of a joint's facing vertices seen and matching: 0 -> 1
+OFFSET_LOW, OFFSET_HIGH = 0.02, 0.05  # median depth offset of the seen vertices (m): 1 -> 0
+MIN_MEASURED = 3  # fewer measured vertices than this give no offset
+MISSING_LOW, MISSING_HIGH = 0.08, 0.2  # unexplained subject within an arm's reach, in arm areas: 1 -> 0
+ARM_WIDTH_M = 0.09  # an arm's area in view is about its length times this
 DETECTION_CONFIDENCE = 0.85  # a confirmed detection vouches at least this much
 LOST_FACTOR = 0.5  # frames the tracker counts as lost keep half their score
 
 
 @dataclass(frozen=True)
-class PartEvidence:
-    """Vertex counts per body part (B,): facing the camera inside the image; of those, shown in
-    the rendered image; of those, on subject pixels that agree with the rendered depth."""
+class JointEvidence:
+    """Per joint (16,), over the front-facing vertices of its parts inside the image: the share
+    the rendered image shows (not hidden by another part), the share shown and matching the
+    measured depth within MATCH_M, and the median residual (rendered - measured, metres, +T
+    where it is drawn off the subject) of those shown: a part drawn a hand's breadth in front of
+    or behind the surface it overlaps matches some pixels by chance but not on average (NaN:
+    fewer than MIN_MEASURED shown). `missing` (arm joints only, else 0): the pixels of the patches
+    the pose does not explain that come within the arm's reach of its shoulder, nearer it than
+    the other arm's, in units of the arm's own area; an arm laid over the torso fits the
+    torso's pixels, but the real arm's pixels are left over, a patch beside its shoulder."""
 
-    facing: np.ndarray
     visible: np.ndarray
-    matched: np.ndarray
+    seen: np.ndarray
+    offset: np.ndarray
+    missing: np.ndarray
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -73,9 +92,9 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 
-def part_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray, residual: np.ndarray,
-                  intrinsics: Intrinsics) -> PartEvidence:  # fmt: skip
-    """Count, per part, the posed vertices (V, 3) the sensor could see and those it does see.
+def joint_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray, residual: np.ndarray,
+                   intrinsics: Intrinsics) -> JointEvidence:  # fmt: skip
+    """What the sensor shows of each joint's parts in the posed mesh's vertices (V, 3).
 
     `rendered` and `residual` (H, W) are the best pose's depth and residual (DepthLikelihood
     .residual); `intrinsics` are the recording's, rescaled here when the image is smaller.
@@ -94,23 +113,53 @@ def part_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray,
     ui, ri = np.where(inside, u, 0).astype(int), np.where(inside, r, 0).astype(int)
     shown = rendered[ri, ui]
     visible = inside & (shown > 0) & (np.abs(shown - z) < VISIBLE_M)
-    res = residual[ri, ui]
-    matched = visible & np.isfinite(res) & (np.abs(np.nan_to_num(res, nan=1.0)) < MATCH_M)
-    n = len(PARTS)
-    return PartEvidence(*(np.bincount(part[m], minlength=n) for m in (inside, visible, matched)))
-
-
-def joint_shares(evidence: PartEvidence) -> tuple[np.ndarray, np.ndarray]:
-    """Per joint (16,): the share of its parts' facing vertices that are visible, and the share
-    that are visible and matched; 0 where none faces the camera."""
-    vis, seen = np.zeros(len(JOINT_NAMES)), np.zeros(len(JOINT_NAMES))
+    res = np.where(visible, residual[ri, ui], np.nan)  # clipped to +-T; +T where no subject is
+    measured = np.isfinite(res)
+    matched = measured & (np.abs(np.nan_to_num(res)) < MATCH_M)
+    out = np.zeros((4, len(JOINT_NAMES)))
+    out[2] = np.nan
     for j, name in enumerate(JOINT_NAMES):
-        parts = [PARTS[p] for p in JOINT_PARTS[name]]
-        facing = float(evidence.facing[parts].sum())
-        if facing > 0:
-            vis[j] = evidence.visible[parts].sum() / facing
-            seen[j] = evidence.matched[parts].sum() / facing
-    return vis, seen
+        mine = inside & np.isin(part, [PARTS[p] for p in JOINT_PARTS[name]])
+        n = int(mine.sum())
+        if n == 0:
+            continue
+        out[0, j], out[1, j] = (visible & mine).sum() / n, (matched & mine).sum() / n
+        if (measured & mine).sum() >= MIN_MEASURED:
+            out[2, j] = np.median(res[measured & mine])
+    # Each patch of left-over pixels is blamed on the arm whose shoulder it comes nearest to,
+    # relative to the arm's reach, if it comes within that reach.
+    labels, n_patches = _unexplained_patches(residual)
+    v_px, u_px = np.nonzero(labels)
+    patch = labels[v_px, u_px] - 1
+    gap, area = [], []
+    for roots, joints in ARMS.values():
+        root = v[np.isin(part, [PARTS[p] for p in roots])].mean(axis=0)
+        arm = v[np.isin(part, [PARTS[p] for p in JOINT_PARTS[joints[-1]] + roots])]
+        reach = float(np.linalg.norm(arm - root, axis=1).max())
+        scale = k.fx / root[2]  # pixels per metre at the shoulder
+        d = np.hypot(u_px - (k.fx * root[0] / root[2] + k.cx), v_px - (k.fy * root[1] / root[2] + k.cy))
+        closest = np.full(n_patches, np.inf)
+        np.minimum.at(closest, patch, d / (reach * scale))
+        gap.append(closest)
+        area.append(reach * ARM_WIDTH_M * scale**2)
+    gaps = np.array(gap).reshape(len(ARMS), n_patches)
+    size = np.bincount(patch, minlength=n_patches)
+    for a, (_, joints) in enumerate(ARMS.values()):
+        mine = (np.argmin(gaps, axis=0) == a) & (gaps[a] < 1.0)
+        out[3, [JOINT_NAMES.index(j) for j in joints]] = size[mine].sum() / area[a]
+    return JointEvidence(*out)
+
+
+def _unexplained_patches(residual: np.ndarray) -> tuple[np.ndarray, int]:
+    """Connected patches (labels (H, W), 0 = none; their count) of pixels the pose does not
+    explain: off by the residual's clip value T (its largest magnitude) or more, as
+    DepthLikelihood counts them (subject with no body, or body far behind or in front of what
+    is measured), less the one-pixel fringe a silhouette leaves even when the pose is right."""
+    t = np.nanmax(np.abs(residual)) if np.isfinite(residual).any() else 0.0
+    off = (np.abs(np.nan_to_num(residual, nan=0.0)) >= t * 0.999) & (t > 0)
+    core = cv2.erode(off.view(np.uint8), np.ones((2, 2), np.uint8))
+    count, labels = cv2.connectedComponents(core, connectivity=8)
+    return labels, count - 1
 
 
 def confirmed_joints(outcomes: Sequence[DetectionOutcome]) -> np.ndarray:
@@ -123,16 +172,26 @@ def confirmed_joints(outcomes: Sequence[DetectionOutcome]) -> np.ndarray:
     return out
 
 
-def confidence_from(seen: np.ndarray, confirmed: np.ndarray, lost: bool) -> np.ndarray:
-    """The calibrated map from evidence to confidence (see README, Tracking quality)."""
-    conf = np.clip((seen - EVIDENCE_LOW) / (EVIDENCE_HIGH - EVIDENCE_LOW), 0.0, 1.0)
+def confidence_from(evidence: JointEvidence, confirmed: np.ndarray, lost: bool | np.ndarray) -> np.ndarray:
+    """The calibrated map from evidence to confidence (README, Tracking quality): enough of the
+    joint's parts seen and matching, times no depth offset, raised by a confirmed detection.
+    Elementwise, so (T, 16) evidence with (T, 1) `lost` gives a whole recording's."""
+    seen = _ramp(evidence.seen, SEEN_LOW, SEEN_HIGH)
+    level = 1.0 - _ramp(np.abs(np.nan_to_num(evidence.offset, nan=OFFSET_HIGH)), OFFSET_LOW, OFFSET_HIGH)
+    whole = 1.0 - _ramp(evidence.missing, MISSING_LOW, MISSING_HIGH)
+    conf = seen * level * whole
     conf = np.where(confirmed, np.maximum(conf, DETECTION_CONFIDENCE), conf)
-    return conf * (LOST_FACTOR if lost else 1.0)
+    return conf * np.where(lost, LOST_FACTOR, 1.0)
+
+
+def _ramp(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """0 at or below lo, 1 at or above hi, linear between."""
+    return np.clip((np.asarray(x, np.float64) - lo) / (hi - lo), 0.0, 1.0)
 
 
 def joint_confidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray, residual: np.ndarray,
                      intrinsics: Intrinsics, outcomes: Sequence[DetectionOutcome],
                      lost: bool = False) -> np.ndarray:  # fmt: skip
     """(16,) confidence in 0..1 of each joint of the best pose, vocabulary order."""
-    _, seen = joint_shares(part_evidence(mesh, vertices, rendered, residual, intrinsics))
-    return confidence_from(seen, confirmed_joints(outcomes), lost)
+    evidence = joint_evidence(mesh, vertices, rendered, residual, intrinsics)
+    return confidence_from(evidence, confirmed_joints(outcomes), lost)
