@@ -188,7 +188,7 @@ def test_detections_are_read_from_what_a_result_carries(server, tracked: Session
     assert [label.text for label in scene._labels] == ["head 0.90 accepted", "hand 0.70 pruned"]
     assert scene.paths.visible and scene.paths.points.shape == (2, 2, 3)
     empty = copy.copy(stored.result)
-    empty.detections = []
+    empty.detections, empty.evidence = [], []
     scene.draw(tracked.recording.frame(2), Stored(empty, stored.seconds, stored.params), options)
     assert not scene.detections.visible and not any(label.visible for label in scene._labels)
 
