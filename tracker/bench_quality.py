@@ -3,7 +3,8 @@
 - confidence calibration: how often joints with a given confidence are within 10 cm;
 - jitter and lag per smoothing strength: joint speed of a subject standing still (mm/frame) and
   the delay of the wrists on the bundled reach (frames);
-- left/right flips per recording (tracker.flips), the bundled ones and a generated turn-around;
+- left/right flips per recording (tracker.flips): the bundled ones, a generated turn-around and a
+  side-on walk;
 - camera set-ups: the estimated height, tilt and roll against the generated truth, and P@10cm of
   short tracks with the default tracker and with the set-up used (image turned upright).
 
@@ -57,6 +58,13 @@ TURN = ClipSpec(
                 heading_deg=-125.0, subject_shape=SUBJECT),
 )  # fmt: skip
 """Faces the camera, then turns round to face away (CMU 01_01 from 7.5 s)."""
+SIDE = ClipSpec(
+    "mb_12_03_walk.bvh", start_s=0.5, duration_s=3.0, seed=12, amplitude=False,
+    scene=Scene(subject_distance_m=3.4, wall_distance_m=4.9, camera_height_m=1.0, camera_tilt_deg=0.0,
+                heading_deg=90.0, max_travel_m=0.8, subject_shape=SUBJECT),
+)  # fmt: skip
+"""Walks side-on to the camera: the legs cross in the image every step."""
+GENERATED = {"turn": TURN, "side": SIDE}
 
 
 @dataclass(frozen=True)
@@ -185,19 +193,22 @@ def calibration(runs: dict[str, tuple[dict, np.ndarray]]) -> dict:
     return {"all": table(list(items.values())), "per_recording": {k: table([v]) for k, v in items.items()}}
 
 
-def delay_frames(estimate: np.ndarray, truth: np.ndarray, max_lag: int = MAX_LAG) -> float:
-    """Frames by which `estimate` (T, J, 3) trails `truth`: the shift of the truth that matches
-    it best in the least-squares sense, refined between frames by a parabola."""
+def delay_frames(estimate: np.ndarray, reference: np.ndarray, max_lag: int = MAX_LAG) -> float:
+    """Frames by which `estimate` (T, J, 3) trails `reference`: the shift of the reference (from
+    -max_lag to max_lag frames) that matches it best in the least-squares sense, refined between
+    frames by a parabola through the best shift and its neighbours."""
+    lags = np.arange(-max_lag, max_lag + 1)
+    n = len(reference)
     cost = []
-    for lag in range(max_lag + 1):
-        d = estimate[max_lag:] - truth[max_lag - lag: len(truth) - lag]
+    for lag in lags:
+        d = estimate[max_lag: n - max_lag] - reference[max_lag - lag: n - max_lag - lag]
         cost.append(float(np.nanmean(np.sum(d * d, axis=-1))))
     c = np.array(cost)
     k = int(np.argmin(c))
-    if 0 < k < max_lag:
+    if 0 < k < len(c) - 1:
         den = c[k - 1] - 2 * c[k] + c[k + 1]
-        return k + (0.5 * (c[k - 1] - c[k + 1]) / den if den > 0 else 0.0)
-    return float(k)
+        return float(lags[k] + (0.5 * (c[k - 1] - c[k + 1]) / den if den > 0 else 0.0))
+    return float(lags[k])
 
 
 def jitter_mm(joints: np.ndarray) -> float:
@@ -266,13 +277,14 @@ def _tracked_with_setup(rec: Recording, params: TrackerParams, found: CameraSetu
 def _generated(out: Path, motion_dir: Path, still_frames: int, setup_frames: int) -> dict[str, Path]:
     """Make (once) the recordings the bundled ones lack: standing still, turning round, set-ups."""
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"still": out / f"still-{still_frames}.npz", "turn": out / "turn.npz"}
+    paths = {"still": out / f"still-{still_frames}.npz", **{k: out / f"{k}.npz" for k in GENERATED}}
     if not paths["still"].exists():
         scene = Scene(camera_height_m=1.0, camera_tilt_deg=0.0, subject_distance_m=3.4, wall_distance_m=4.9,
                       subject_shape=SUBJECT)  # fmt: skip
         still_recording(paths["still"], scene, still_frames, seed=5)
-    if not paths["turn"].exists():
-        generate(TURN, motion_dir, paths["turn"])
+    for k, spec in GENERATED.items():
+        if not paths[k].exists():
+            generate(spec, motion_dir, paths[k])
     for i, s in enumerate(SETUPS):
         path = paths[f"setup{i}"] = out / f"setup{i}-{setup_frames}.npz"
         if path.exists():
@@ -298,7 +310,7 @@ def run(out_dir: Path, motion_dir: Path, params: TrackerParams, still_frames: in
     cache = out_dir / "cache"
     made = _generated(out_dir / "recordings", motion_dir, still_frames, setup_frames)
     runs: dict[str, tuple[dict, np.ndarray]] = {}
-    names = [*BUNDLED, "turn"] if {"confidence", "flips", "smoothing"} & set(parts) else []
+    names = [*BUNDLED, *GENERATED] if {"confidence", "flips", "smoothing"} & set(parts) else []
     for name in names:
         rec = load_recording(REPO / "recordings" / f"{name}.npz" if name in BUNDLED else made[name])
         runs[name] = (tracked(rec, params, cache, name), gt_in_vocabulary(rec).astype(np.float64))
