@@ -9,6 +9,11 @@ frames are an hour of playback at 25 frames/s. The process's resident memory is 
 warm-up and then at every tenth of the run; the exit status is 1 when it grew by more than
 --max-growth-mb, or when viser's broadcast buffer (the messages a newly connecting tab is sent)
 grew with the number of frames shown instead of staying bounded.
+
+With clients connected, viser 1.1's message buffer wakes its asyncio.Event from the drawing
+thread while the event loop may be adding a waiter to it, which now and then raises
+"RuntimeError: deque mutated during iteration" in the middle of a frame; the debugger's playback
+thread logs it and goes on, and the soak counts such errors (`draw_errors`) and goes on too.
 """
 
 from __future__ import annotations
@@ -52,11 +57,15 @@ def soak(debugger: Debugger, frames: int, clients: list[ViewerClient], warmup: i
     server = debugger.server
     shown = 0
     samples: list[dict] = []
+    errors: dict[str, int] = {}
 
     def show(count: int) -> None:
         nonlocal shown
         for _ in range(count):
-            debugger.draw_now(stored[shown % len(stored)])
+            try:
+                debugger.draw_now(stored[shown % len(stored)])
+            except RuntimeError as exc:  # counted and survived, as the playback thread does
+                errors[str(exc)] = errors.get(str(exc), 0) + 1
             shown += 1
             if clients and shown % 25 == 0:
                 for client in clients:  # read what is waiting, as a tab keeping up would
@@ -89,6 +98,7 @@ def soak(debugger: Debugger, frames: int, clients: list[ViewerClient], warmup: i
         "buffered_messages_start": samples[0]["buffered_messages"],
         "buffered_messages_end": samples[-1]["buffered_messages"],
         "client_messages": [c.messages for c in clients],
+        "draw_errors": errors,
         "samples": samples,
     }
 

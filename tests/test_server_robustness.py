@@ -218,6 +218,8 @@ def test_a_short_soak_keeps_memory_and_the_message_buffer_flat(server, tracked: 
     assert max(counts) == min(counts)  # what a new tab would be sent does not grow with playback
     assert numbers["rss_growth_mb"] < 20
     assert buffered_messages(server) == counts[-1]
+    # The only error a draw may meet is viser's own wake-up race (see app.soak), never ours.
+    assert set(numbers["draw_errors"]) <= {"deque mutated during iteration"}
 
 
 def test_the_soak_command_refuses_a_run_shorter_than_its_warmup(capsys: pytest.CaptureFixture) -> None:

@@ -153,21 +153,22 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines + [markdown_row(r) for r in rows]) + "\n"
 
 
-def score_picture(rows: list[dict], cell: int = 8, label_width: int = 110) -> np.ndarray:
-    """One strip per scene, one cell per frame: green shades by the frame's share of joints
-    within 10 cm, red where the frame is lost, grey while the subject is out of view."""
+def score_picture(rows: list[dict], cell: int = 10, label_width: int = 96) -> np.ndarray:
+    """One strip per scene, one cell per frame: red to green by the frame's share of joints
+    within 10 cm, dark red where the frame is lost, light grey while the subject is out of view."""
     frames = max(r["frames"] for r in rows)
-    image = np.full((len(rows) * (cell + 4) + 4, label_width + frames * cell + 4, 3), 255, np.uint8)
+    image = np.full((len(rows) * (cell + 3) + 3, label_width + frames * cell + 3, 3), 255, np.uint8)
     for i, r in enumerate(rows):
-        y = 4 + i * (cell + 4)
-        cv2.putText(image, r["scene"], (4, y + cell - 1), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+        y = 3 + i * (cell + 3)
+        cv2.putText(image, r["scene"], (3, y + cell - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1,
+                    cv2.LINE_AA)  # fmt: skip
         for t, (score, status) in enumerate(zip(r["frame_scores"], r["status"], strict=True)):
             if score is None:
-                colour = (170, 170, 170)
+                colour = (215, 215, 215)
             elif status in LOST_STATUS:
-                colour = (40, 40, 220)
-            else:
-                colour = (int(230 - 200 * score), int(120 + 100 * score), int(230 - 200 * score))
+                colour = (40, 30, 140)
+            else:  # BGR: red at 0, yellow at 0.5, green at 1
+                colour = (40, int(70 + 170 * min(2 * score, 1.0)), int(230 * min(2 - 2 * score, 1.0)))
             x = label_width + t * cell
             image[y : y + cell, x : x + cell - 1] = colour
     return image
