@@ -45,3 +45,9 @@ def test_every_numeric_parameter_has_a_range_and_help() -> None:
             if f.type in ("int", "float"):
                 lo, hi = meta["range"]
                 assert lo is not None and hi is not None and lo <= getattr(group(), f.name) <= hi
+
+
+def test_json_that_would_crash_the_decoder_is_one_clear_error() -> None:
+    for text in ("[" * 100_000, "1" * 5000):
+        with pytest.raises(ValueError, match="parameters are not valid JSON"):
+            TrackerParams.from_json(text)

@@ -13,6 +13,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any
 
+from tracker.npzfile import decode_json
 from tracker.preprocess import PreprocessParams
 
 
@@ -125,9 +126,9 @@ class TrackerParams:
     @classmethod
     def from_json(cls, text: str) -> TrackerParams:
         try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"parameters are not valid JSON ({exc.msg} at line {exc.lineno})") from None
+            data = decode_json(text)
+        except ValueError as exc:
+            raise ValueError(f"parameters are not valid JSON ({exc})") from None
         if not isinstance(data, dict):
             raise ValueError("parameters must be a JSON object")
         return cls.from_dict(data)
