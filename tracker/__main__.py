@@ -173,6 +173,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         from tracker.bench_render import run_render_bench
 
         result = run_render_bench(out_path=out_dir / "render.json", seconds_per_case=args.seconds)
+    elif args.what == "scenes":
+        from tracker.bench_scenes import run_scene_bench
+
+        result = run_scene_bench(out_dir, _load_params(args.params), frames=args.frames,
+                                 motion_dir=Path(args.motion_dir))
     elif args.what == "speed":
         from tracker.bench_speed import run_speed_bench
 
@@ -259,10 +264,11 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_cmd_info)
 
     bench = sub.add_parser("bench", help="benchmarks that print and write JSON")
-    bench.add_argument("what", choices=("render", "track", "speed"))
+    bench.add_argument("what", choices=("render", "track", "speed", "scenes"))
     bench.add_argument("--out-dir", default=str(REPO / "bench_results"))
     bench.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
-    bench.add_argument("--frames", type=int, default=20, help="speed: frames of each recording")
+    bench.add_argument("--frames", type=int, default=20,
+                       help="speed: frames of each recording; scenes: frames per scene")
     bench.add_argument("--recording", action="append",
                        help="speed: a recording to use (repeatable; default: the bundled ones)")
     bench.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
