@@ -303,8 +303,8 @@ def _generated(out: Path, motion_dir: Path, still_frames: int, setup_frames: int
 PARTS = ("confidence", "smoothing", "flips", "setups")
 
 
-def run(out_dir: Path, motion_dir: Path, params: TrackerParams, still_frames: int = 40,
-        setup_frames: int = 20, parts: tuple[str, ...] = PARTS) -> dict:  # fmt: skip
+def run_quality_bench(out_dir: Path, motion_dir: Path, params: TrackerParams, still_frames: int = 40,
+                      setup_frames: int = 20, parts: tuple[str, ...] = PARTS) -> dict:  # fmt: skip
     """Generate what is missing, track everything once, measure; write quality.json and .md."""
     params = replace(params, smoothing=0.0)
     cache = out_dir / "cache"
@@ -398,8 +398,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--only", action="append", choices=PARTS)
     args = parser.parse_args(argv)
     params = TrackerParams.from_json(Path(args.params).read_text()) if args.params else TrackerParams()
-    report = run(Path(args.out_dir), Path(args.motion_dir), params, args.still_frames, args.setup_frames,
-                 tuple(args.only or PARTS))
+    report = run_quality_bench(Path(args.out_dir), Path(args.motion_dir), params, args.still_frames,
+                               args.setup_frames, tuple(args.only or PARTS))
     print(markdown(report))
 
 
