@@ -6,9 +6,12 @@ front-facing mesh vertices that land in the image, how many of those the rendere
 (not hidden behind another part: an arm behind the torso is seen by nobody), and how many of
 those sit on subject pixels whose measured depth agrees with the body. A part the sensor does
 not see is held only by the motion prior, and its joints get a low score even when they happen
-to be right. A head, hand or foot detection that association accepted or found already
-explained confirms its part and raises the score of the joints it carries.
-"""
+to be right. Two ways a part can be wrong and still match pixels are caught as well: drawn a
+few centimetres in front of or behind what it overlaps (the median offset of its pixels), and,
+for the arms, laid over the torso while the real arm's pixels are left unexplained beside the
+shoulder. A head, hand or foot detection that association accepted or found already explained
+confirms its part and raises the score of the joints it carries. The thresholds are calibrated
+on generated recordings (README, Tracking quality)."""
 
 from __future__ import annotations
 
