@@ -13,7 +13,7 @@ import numpy as np
 
 from tracker.params import LikelihoodParams
 from tracker.recording import Intrinsics
-from tracker.render import Camera, DepthRenderer, ErrorModel, make_renderer
+from tracker.render import Camera, DepthRenderer, ErrorModel, make_renderer, pixel_errors
 from tracker.skin import SkinnedMesh
 
 
@@ -27,7 +27,8 @@ class DepthLikelihood:
         self.intrinsics = intrinsics.scaled(1.0 / k) if k > 1 else intrinsics
         i = self.intrinsics
         self.camera = Camera(i.width, i.height, i.fx, i.fy, i.cx, i.cy)
-        self.error_model = ErrorModel(truncation_m=params.truncation_m, window=params.window)
+        self.error_model = ErrorModel(truncation_m=params.truncation_m, window=params.window,
+                                      contact_m=params.contact_m)
         self.renderer: DepthRenderer = make_renderer(self.camera, self.error_model, backend, batch)
         self.subject_pixels = 0
         self.evaluated = 0
@@ -35,14 +36,18 @@ class DepthLikelihood:
     def set_mesh(self, mesh: SkinnedMesh) -> None:
         self.renderer.set_mesh(mesh)
 
-    def set_frame(self, subject_depth: np.ndarray) -> None:
-        """The measured subject depth (metres, 0 elsewhere) at full resolution."""
+    def set_frame(self, subject_depth: np.ndarray, surface: np.ndarray | None = None) -> None:
+        """The measured subject depth (metres, 0 elsewhere) at full resolution, and what may hide
+        the body where the subject is not (see ErrorModel; None: nothing)."""
         z = subject_depth.astype(np.float32)
+        hide = None if surface is None else surface.astype(np.float32)
         if self.params.downsample > 1:
-            z = cv2.resize(z, (self.camera.width, self.camera.height), interpolation=cv2.INTER_NEAREST)
+            size = (self.camera.width, self.camera.height)
+            z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
+            hide = None if hide is None else cv2.resize(hide, size, interpolation=cv2.INTER_NEAREST)
         self.subject = z
         self.subject_pixels = int(np.count_nonzero(z))
-        self.renderer.set_observation(z)
+        self.renderer.set_observation(z, hide)
 
     def errors(self, skin_matrices: np.ndarray, base: np.ndarray | None = None,
                moving: frozenset[int] | None = None) -> np.ndarray:
@@ -65,8 +70,8 @@ class DepthLikelihood:
     def residual(self, skin_matrix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rendered depth of one pose and its residual against the subject (metres).
 
-        Residual: rendered - measured where both exist, +T where only the body is, -T where
-        only the subject is, NaN where neither.
+        Residual: rendered - measured where both exist, +T where only the body is (unless a
+        surface hides it there), -T where only the subject is, NaN elsewhere.
         """
         rendered = self.renderer.render_depth(skin_matrix[None])[0]
         t = self.params.truncation_m
@@ -74,7 +79,12 @@ class DepthLikelihood:
         res = np.full(rendered.shape, np.nan, np.float32)
         both = body & subj
         res[both] = np.clip(rendered[both] - self.subject[both], -t, t)
-        res[body & ~subj] = t
+        surface = self.renderer.surface
+        if surface is None:
+            res[body & ~subj] = t
+        else:
+            hidden = pixel_errors(rendered, self.subject, self.error_model, surface) == 0
+            res[body & ~subj & ~hidden] = t
         res[subj & ~body] = -t
         return rendered, res
 

@@ -32,6 +32,10 @@ class LikelihoodParams:
     scale_m: float = param(0.02, 0.005, 0.2, "m", "error per pixel worth one nat of log-likelihood")
     window: int = param(0, 0, 3, "px", "neighbourhood radius a ray may hit instead (smoothing)")
     downsample: int = param(1, 1, 4, "x", "compare on an image this many times smaller")
+    surfaces: bool = param(True, help="let what is measured in front hide the body, the floor "
+                           "touch it, and unmeasured pixels at the subject's edge cost nothing")
+    contact_m: float = param(0.05, 0.005, 0.3, "m", "how near a surface counts as touching it")
+    edge_px: int = param(3, 0, 10, "px", "unmeasured pixels this near the subject may hold body")
 
 
 @dataclass(frozen=True)

@@ -513,3 +513,23 @@ def _grow_continuous(
         shifted = np.s_[1 + dy : 1 + dy + rows, 1 + dx : 1 + dx + cols]
         near |= padded_inside[shifted] & (np.abs(padded_depth[shifted] - depth) <= jump)
     subject[window] |= candidates[window] & near
+
+
+UNMEASURED_SURFACE_M = 1e-3  # a surface this near the camera hides any body behind it
+
+
+def hiding_surfaces(depth: np.ndarray, pre: Preprocessed, edge_px: int) -> np.ndarray:
+    """Where the subject is not, what may hide or touch the body there (see
+    tracker.render.ErrorModel): the measured depth of other surfaces (an occluder in front
+    hides the body), minus the depth on the floor (a foot may touch it), and a tiny depth on
+    unmeasured pixels within `edge_px` of the subject (edges dropped as flying pixels and
+    dropouts say nothing about the body); 0 elsewhere (unmeasured, away from the subject)."""
+    z = np.where(pre.valid, np.nan_to_num(np.asarray(depth, np.float32)), np.float32(0))
+    out = np.where(pre.labels == FLOOR, -z, z).astype(np.float32)
+    out[pre.subject_mask] = 0.0
+    if edge_px > 0:
+        size = 2 * edge_px + 1
+        near = cv2.dilate(pre.subject_mask.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+        out[near & ~pre.valid] = UNMEASURED_SURFACE_M
+    return out
+

@@ -55,8 +55,12 @@ class ErrorModel:
       d is the minimum of |z_r(q) - z_m(p)| over the rendered pixels q of the (2w+1)^2
       neighbourhood of p (inside the image), so a ray that hits the body one pixel beside where
       the model puts it is not punished for the sub-pixel miss;
-    - only one of them present: T (body where the subject is not, or subject left unexplained);
-    - neither: 0.
+    - only the body: T (the sensor sees no subject there), unless the pixel's `surface` can
+      hide or touch the body there: a measured surface at z_s > 0 with z_r > z_s - contact (the
+      body behind an occluder, or touching it; a pixel with no measurement near the subject is
+      given a tiny z_s, so it hides anything), or the floor at z_s = -surface with
+      |z_r - z_s| < contact (a foot on it): then 0;
+    - only the subject: T (subject left unexplained); neither: 0.
 
     A hypothesis' error sum is the sum over all pixels, in metres; the likelihood turns sums
     into log-likelihoods.
@@ -64,6 +68,7 @@ class ErrorModel:
 
     truncation_m: float = 0.1
     window: int = 0
+    contact_m: float = 0.05
 
     def __post_init__(self) -> None:
         if not self.truncation_m > 0:
@@ -72,8 +77,10 @@ class ErrorModel:
             raise ValueError(f"window must be >= 0, got {self.window}")
 
 
-def pixel_errors(rendered: np.ndarray, measured: np.ndarray, model: ErrorModel) -> np.ndarray:
-    """The per-pixel error of `ErrorModel`: (..., H, W) rendered, (H, W) measured -> (..., H, W).
+def pixel_errors(rendered: np.ndarray, measured: np.ndarray, model: ErrorModel,
+                 surface: np.ndarray | None = None) -> np.ndarray:
+    """The per-pixel error of `ErrorModel`: (..., H, W) rendered, (H, W) measured and surface
+    (None: no surfaces) -> (..., H, W).
 
     This is the definition; the GL error shader implements the same and is tested against it.
     """
@@ -92,7 +99,14 @@ def pixel_errors(rendered: np.ndarray, measured: np.ndarray, model: ErrorModel) 
             for dx in range(2 * w + 1):
                 q = padded[..., dy : dy + h, dx : dx + wd]
                 d = np.minimum(d, np.where(q > 0, np.abs(q - measured), np.inf))
-    return np.where(has_r & has_m, np.minimum(d, t), np.where(has_r ^ has_m, t, 0.0))
+    only_body = np.full(rendered.shape, t)
+    if surface is not None:
+        s = np.asarray(surface, dtype=np.float64)
+        hidden = ((s > 0) & (rendered > s - model.contact_m)) | (
+            (s < 0) & (np.abs(rendered + s) < model.contact_m))
+        only_body = np.where(hidden, 0.0, t)
+    return np.where(has_r & has_m, np.minimum(d, t),
+                    np.where(has_r & ~has_m, only_body, np.where(has_m, t, 0.0)))
 
 
 class OpenGLUnavailable(RuntimeError):  # noqa: N818 - names the condition, as callers read it
@@ -111,6 +125,7 @@ class DepthRenderer(ABC):
         self.error_model = error_model
         self.mesh: SkinnedMesh | None = None
         self.observation: np.ndarray | None = None
+        self.surface: np.ndarray | None = None
         self._n_bones = 0
 
     def set_mesh(self, mesh: SkinnedMesh) -> None:
@@ -118,13 +133,19 @@ class DepthRenderer(ABC):
         self.mesh = mesh
         self._n_bones = int(mesh.bone_indices.max()) + 1
 
-    def set_observation(self, subject_depth: np.ndarray) -> None:
-        """Score against this (H, W) subject depth, metres, 0 where there is no subject."""
+    def set_observation(self, subject_depth: np.ndarray, surface: np.ndarray | None = None) -> None:
+        """Score against this (H, W) subject depth, metres, 0 where there is no subject, and the
+        (H, W) surfaces that may hide the body where the subject is not (see ErrorModel; None:
+        none)."""
         depth = np.asarray(subject_depth, dtype=np.float32)
         shape = (self.camera.height, self.camera.width)
         if depth.shape != shape:
             raise ValueError(f"subject depth must have shape {shape} (H, W), got {depth.shape}")
+        hide = np.zeros(shape, np.float32) if surface is None else np.asarray(surface, np.float32)
+        if hide.shape != shape:
+            raise ValueError(f"surface must have shape {shape} (H, W), got {hide.shape}")
         self.observation = np.ascontiguousarray(depth)
+        self.surface = np.ascontiguousarray(np.where(depth > 0, np.float32(0), hide))
 
     @abstractmethod
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:

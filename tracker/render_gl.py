@@ -97,7 +97,9 @@ _ERROR_FS = """
 // BLOCK (pixels per side summed by one fragment) and WINDOW (ErrorModel.window) are #defined.
 uniform sampler2D depth;     // the atlas' window depth, 1 = nothing drawn
 uniform sampler2D still;     // W x H window depth of the parts no hypothesis moves, 1 = none
-uniform sampler2D observed;  // W x H subject depth z, metres, 0 = not subject
+uniform sampler2D observed;  // W x H: r subject depth z, metres, 0 = not subject; g the surface
+                             // that may hide the body there (ErrorModel): z > 0, -z floor, 0 none
+uniform float contact;
 uniform ivec2 image_size;
 uniform ivec2 tile_size;
 uniform vec2 linear_z;       // z = linear_z.x / (linear_z.y - d): window depth d back to z
@@ -113,7 +115,8 @@ float rendered_z(ivec2 origin, ivec2 local) {
 
 // ErrorModel's per-pixel error at tile-local pixel `local` of the tile starting at `origin`.
 float pixel_error(ivec2 origin, ivec2 local) {
-    float zm = texelFetch(observed, local, 0).r;
+    vec2 obs = texelFetch(observed, local, 0).rg;
+    float zm = obs.r;
     float zr = rendered_z(origin, local);
     if (zr > 0.0 && zm > 0.0) {
         float d = abs(zr - zm);
@@ -130,7 +133,12 @@ float pixel_error(ivec2 origin, ivec2 local) {
 #endif
         return min(d, truncation);
     }
-    return (zr > 0.0 || zm > 0.0) ? truncation : 0.0;
+    if (zr > 0.0) {
+        float zs = obs.g;
+        bool hidden = (zs > 0.0 && zr > zs - contact) || (zs < 0.0 && abs(zr + zs) < contact);
+        return hidden ? 0.0 : truncation;
+    }
+    return zm > 0.0 ? truncation : 0.0;
 }
 
 void main() {
@@ -243,6 +251,7 @@ class _Atlas:
         prog["tile_size"] = (layout.tile_w, layout.tile_h)
         prog["linear_z"] = _linear_z(camera)
         prog["truncation"] = model.truncation_m
+        prog["contact"] = model.contact_m
         self.fullscreen = ctx.vertex_array(prog, [])
         w, h = layout.sums_size
         self.readback = np.empty((h, w), np.float32)
@@ -267,7 +276,7 @@ class GLDepthRenderer(DepthRenderer):
                 )
                 self._atlas = self._make_atlas(batch, BLOCK)
                 self._depth_prog = self._make_depth_program()
-                self._observed = self.ctx.texture((camera.width, camera.height), 1, dtype="f4")
+                self._observed = self.ctx.texture((camera.width, camera.height), 2, dtype="f4")
                 self._observed.filter = (moderngl.NEAREST, moderngl.NEAREST)
                 self._still = self.ctx.depth_texture((camera.width, camera.height))
                 self._still.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -342,10 +351,10 @@ class GLDepthRenderer(DepthRenderer):
                                         self._faces_vao(mesh.faces[~face_moves]))
         return self._splits[moving]
 
-    def set_observation(self, subject_depth: np.ndarray) -> None:
-        super().set_observation(subject_depth)
+    def set_observation(self, subject_depth: np.ndarray, surface: np.ndarray | None = None) -> None:
+        super().set_observation(subject_depth, surface)
         with self.ctx:
-            self._observed.write(self.observation)
+            self._observed.write(np.ascontiguousarray(np.stack([self.observation, self.surface], -1)))
 
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=True)

@@ -80,7 +80,7 @@ class RefDepthRenderer(DepthRenderer):
 
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         depth = self.render_depth(self._checked(skin_matrices, need_observation=True))
-        return pixel_errors(depth, self.observation, self.error_model).sum(axis=(1, 2))
+        return pixel_errors(depth, self.observation, self.error_model, self.surface).sum(axis=(1, 2))
 
     def close(self) -> None:
         """Nothing to release."""

@@ -176,11 +176,11 @@ def _limb_library() -> list[tuple[list[int], np.ndarray]]:
     library = []
     for side, sign in (("l", 1.0), ("r", -1.0)):
         dofs = [index[f"{side}_shoulder.rx"], index[f"{side}_shoulder.rz"], index[f"{side}_elbow.flex"]]
-        poses = [(rx, sign * rz, elbow) for rz in (-0.6, 0.3, 1.2, 2.1) for rx in (0.0, -1.1)
+        poses = [(rx, sign * rz, elbow) for rz in (-0.6, 0.3, 1.2, 2.1) for rx in (0.0, -1.1, -2.0)
                  for elbow in (0.1, 1.5)]
         library.append((dofs, np.array(poses)))
         dofs = [index[f"{side}_hip.rx"], index[f"{side}_hip.rz"], index[f"{side}_knee.flex"]]
-        poses = [(rx, sign * rz, knee) for rx in (0.0, -0.7, -1.4) for rz in (0.0, 0.4)
+        poses = [(rx, sign * rz, knee) for rx in (0.4, 0.0, -0.7, -1.4) for rz in (0.0, 0.4)
                  for knee in (0.1, 1.3)]
         library.append((dofs, np.array(poses)))
     return library

@@ -24,7 +24,7 @@ from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
 from tracker.params import TrackerParams
-from tracker.preprocess import Preprocessed, preprocess
+from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
 from tracker.search import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.shape import BodyShape
@@ -138,7 +138,9 @@ class Tracker:
             return self._empty(frame, pre, timings)
         detections = self._detect(frame, pre, timings)
         lik = self._likelihood(frame)
-        lik.set_frame(pre.subject_depth)
+        lkp = self.params.likelihood
+        lik.set_frame(pre.subject_depth,
+                      hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None)
         status = "tracking"
         t1 = time.perf_counter()
         if self.state is None:
@@ -288,15 +290,26 @@ class Tracker:
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
-        """Automatic start: size from the measured height, root from the points, then climb
-        from a few headings and, the first time, fit overall scale and limb lengths."""
+        """Automatic start: from standing poses at a few headings and a crouch, each with the
+        body size its measured height implies, climb; climb the best again (whole-limb poses
+        tried with the trunk in place) and, the first time, fit overall scale and limb lengths."""
+        best: SearchResult | None = None
+        best_model = self.model
+        for crouching, yaws in ((False, (-30.0, 0.0, 30.0)), (True, (0.0,))):
+            if self._fit_shape:
+                self._set_shape(BodyShape.for_height(height_scale(pre, crouching) * BodyShape().height), lik)
+            for start in root_candidates(pre, self.model, yaws, crouching):
+                r = self._climb(lik, start, passes=3, scale=1.5)
+                if best is None or r.score > best.score:
+                    best, best_model = r, self.model
+        assert best is not None
+        if best_model is not self.model:
+            self.model = best_model
+            lik.set_mesh(self.model.tracking_mesh)
+        again = self._climb(lik, best.state, passes=2)
+        best = again if again.score > best.score else best
         if self._fit_shape:
-            self._set_shape(BodyShape.for_height(height_scale(pre) * BodyShape().height), lik)
-        climbs = [self._climb(lik, start, passes=3, scale=1.5)
-                  for start in root_candidates(pre, self.model, (-30.0, 0.0, 30.0))]
-        best = max(climbs, key=lambda r: r.score)
-        if self._fit_shape:
-            best = self._fit_body(pre, lik, best)
+            best = self._fit_body(lik, best)
             # Keep the fitted body only once a start explains the view; a failed start (a bad
             # segmentation, someone crouching) must not fix the body's size for good.
             _, residual = lik.residual(self.model.skin_matrices(best.state[None])[0])
@@ -304,8 +317,10 @@ class Tracker:
             self._fit_shape = unexplained > self.params.init.lost_fraction
         return best
 
-    def _fit_body(self, pre: Preprocessed, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
-        """Try nearby overall scales, then arm and leg lengths; keep whatever fits best."""
+    def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
+        """Try nearby overall scales, then arm and leg lengths; keep whatever fits best. Only one
+        step each way: a pose still wrong at the start favours a smaller body, which would
+        otherwise shrink without end."""
         base = self.model.shape
         trials: list[tuple[str, float]] = [("scale", f) for f in (0.95, 1.05)]
         trials += [("arms", f) for f in (0.92, 1.08)] + [("legs", f) for f in (0.94, 1.06)]
