@@ -13,8 +13,10 @@ from tracker.preprocess import (
     FLOOR,
     INVALID,
     SUBJECT,
+    UNMEASURED_SURFACE_M,
     BackgroundModel,
     PreprocessParams,
+    hiding_surfaces,
     preprocess,
 )
 from tracker.recording import Frame, Intrinsics
@@ -275,3 +277,28 @@ def test_wrong_sized_frame_is_refused() -> None:
 def test_inconsistent_params_are_refused() -> None:
     with pytest.raises(ValueError, match="min_range_m"):
         PreprocessParams(min_range_m=6.0)
+
+
+def test_hiding_surfaces_mark_floor_occluders_and_unmeasured_edges() -> None:
+    """Floor pixels carry minus their depth, other surfaces their depth, the subject nothing,
+    unmeasured pixels next to the subject a tiny depth and unmeasured ones far from it none."""
+    box = ("box", (0.3, 0.4, 1.8), (0.8, 1.0, 2.0))  # a low box in front, beside the person
+    scene = render([*person(z=2.5), box])
+    depth = scene.depth.copy()
+    result = preprocess(scene.frame(), PARAMS)
+    edge = np.argwhere(result.subject_mask)[0]  # a dropout on the subject's top row
+    far = (5, 5)
+    depth[tuple(edge)] = 0.0
+    depth[far] = 0.0
+    result = preprocess(Frame(index=0, depth=depth, intrinsics=K, time=0.0), PARAMS)
+    hide = hiding_surfaces(depth, result, edge_px=3)
+    assert np.all(hide[result.subject_mask] == 0)
+    floor = result.labels == FLOOR
+    assert floor.sum() > 100
+    np.testing.assert_allclose(hide[floor], -depth[floor])
+    on_box = (scene.hit == 6) & result.valid & ~result.subject_mask & ~floor
+    assert on_box.sum() > 20
+    np.testing.assert_allclose(hide[on_box], depth[on_box])
+    assert hide[tuple(edge)] == UNMEASURED_SURFACE_M
+    assert hide[far] == 0.0
+    assert np.all(hiding_surfaces(depth, result, edge_px=0)[~result.valid] == 0)

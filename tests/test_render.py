@@ -284,3 +284,41 @@ def test_drawing_only_the_moving_parts_scores_like_the_whole_body(window: int) -
     # A full-body score afterwards is not affected by the still image of the last call.
     assert np.allclose(renderer.errors(skin), full)
     renderer.close()
+
+
+def test_surfaces_hide_the_body_only_where_they_can() -> None:
+    """Body-only pixels: behind or touching an occluder free, in front of it, beside the floor
+    or where nothing was measured the full truncation; on the floor free only when touching."""
+    model = ErrorModel(truncation_m=0.1, contact_m=0.05)
+    rendered = np.array([[3.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0]])
+    measured = np.zeros_like(rendered)
+    surface = np.array([[2.0, 3.03, 3.2, -3.02, -3.3, 1e-3, 0.0]])
+    want = [[0.0, 0.0, 0.1, 0.0, 0.1, 0.0, 0.1]]
+    np.testing.assert_allclose(pixel_errors(rendered, measured, model, surface), want)
+    # a subject pixel is scored against the subject whatever the surface says
+    measured[0, 0] = 3.05
+    assert pixel_errors(rendered, measured, model, surface)[0, 0] == pytest.approx(0.05)
+
+
+def test_gl_errors_with_surfaces_follow_the_definition(scene: dict) -> None:
+    """Occluders, floor and unmeasured pixels around the observed subject: the shader's sums
+    equal `pixel_errors` with the same surfaces, and hiding only ever lowers an error."""
+    rng = np.random.default_rng(5)
+    observed = scene["observed"]
+    shape = observed.shape
+    surface = np.where(rng.random(shape) < 0.5, rng.uniform(2.0, 4.0, shape),
+                       -rng.uniform(2.0, 4.0, shape)).astype(np.float32)
+    surface[rng.random(shape) < 0.2] = 1e-3
+    surface[rng.random(shape) < 0.2] = 0.0
+    model = ErrorModel(truncation_m=0.1, contact_m=0.3)
+    with _renderer(scene, "gl", model=model, batch=8) as gl:
+        plain = gl.errors(scene["poses"])
+        gl.set_observation(observed, surface)
+        want = pixel_errors(gl.render_depth(scene["poses"]), observed, model, np.where(observed > 0, 0, surface))
+        got = gl.errors(scene["poses"])
+    np.testing.assert_allclose(got, want.sum(axis=(1, 2)), rtol=1e-3)
+    assert np.all(got <= plain + 1e-6) and np.any(got < plain - 1.0)
+    ref = make_renderer(CAMERA, model, backend="ref")
+    ref.set_mesh(scene["mesh"])
+    ref.set_observation(observed, surface)
+    np.testing.assert_allclose(ref.errors(scene["poses"]), got, rtol=0.01)
