@@ -100,3 +100,23 @@ def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Pa
     assert [line.split(",")[2] for line in lines[1:]] == ["1", "0", "1"]
     assert 1.45 < float(lines[1].split(",")[head_y]) < 1.75 and lines[2].split(",")[head_y] == ""
     assert main([str(tmp_path / "missing.npz")]) == 2
+
+
+def test_track_turns_a_portrait_camera_upright_and_writes_the_floor_frame(tmp_path: Path, capsys) -> None:
+    """`track` finds the quarter turn itself: the portrait recording is tracked as if upright
+    (the start would otherwise fail), joints come back in its own camera frame."""
+    from tracker.__main__ import main
+    from tracker.evaluate import evaluate
+    from tracker.results import load_result
+
+    rec = _recording(tmp_path, 1.0, 0.0, 1, 3.0)
+    out, csv = tmp_path / "res.npz", tmp_path / "floor.csv"
+    assert main(["track", str(tmp_path / "still.npz"), "--out", str(out), "--floor-frame", str(csv),
+                 "--quiet"]) == 0  # fmt: skip
+    err = capsys.readouterr().err.split()
+    assert err[err.index("rolled") + 1] in ("89.9", "90.0", "90.1"), err
+    result = load_result(out)
+    assert int(result.extras["camera_turns"]) == 1
+    assert evaluate(result, rec)["p_at_10cm"] > 0.9
+    header, first = (line.split(",") for line in csv.read_text().splitlines()[:2])
+    assert 1.45 < float(first[header.index("head_y")]) < 1.9

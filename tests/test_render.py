@@ -314,7 +314,8 @@ def test_gl_errors_with_surfaces_follow_the_definition(scene: dict) -> None:
     with _renderer(scene, "gl", model=model, batch=8) as gl:
         plain = gl.errors(scene["poses"])
         gl.set_observation(observed, surface)
-        want = pixel_errors(gl.render_depth(scene["poses"]), observed, model, np.where(observed > 0, 0, surface))
+        hide = np.where(observed > 0, 0, surface)
+        want = pixel_errors(gl.render_depth(scene["poses"]), observed, model, hide)
         got = gl.errors(scene["poses"])
     np.testing.assert_allclose(got, want.sum(axis=(1, 2)), rtol=1e-3)
     assert np.all(got <= plain + 1e-6) and np.any(got < plain - 1.0)

@@ -59,16 +59,37 @@ def _cmd_track(args: argparse.Namespace) -> None:
 
     params = _load_params(args.params)
     rec = load_recording(args.recording)
+    setup = None
+    if args.camera == "auto":
+        from tracker.camera_setup import estimate_setup
+
+        setup = estimate_setup((rec.frame(i) for i in range(len(rec))), params=params.preprocess)
+        if setup is not None:
+            print(f"camera {setup.height_m:.2f} m above the floor, tilted {setup.tilt_deg:.1f} deg, "
+                  f"rolled {setup.roll_deg:.1f} deg", file=sys.stderr)
     with tqdm(total=len(rec), unit="frame", disable=args.quiet or None, file=sys.stderr) as bar:
 
         def progress(result, seconds: float) -> None:
             bar.set_postfix(status=result.status, hyp=result.n_hypotheses, refresh=False)
             bar.update(1)
 
-        result = track_recording(rec, params, on_frame=progress)
+        if setup is not None and setup.quarter_turns:
+            from tracker.camera_setup import track_with_setup
+
+            result = track_with_setup(rec, params, setup, on_frame=progress)
+        else:
+            result = track_recording(rec, params, on_frame=progress)
     save_result(args.out, result)
     fps = len(result) / max(float(result.frame_seconds.sum()), 1e-9)
     print(f"wrote {args.out}: {len(result)} frames at {fps:.2f} frames/s")
+    if args.floor_frame:
+        if setup is None:
+            raise UserError("--floor-frame needs the floor: none was found in the first frames")
+        from tracker.camera_setup import floor_frame_csv
+
+        Path(args.floor_frame).write_text(floor_frame_csv(rec, result, setup))
+        print(f"wrote {args.floor_frame}: joints in the floor frame "
+              "(y up, origin on the floor below the camera)")
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
@@ -178,6 +199,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         result = run_scene_bench(out_dir, _load_params(args.params), frames=args.frames,
                                  motion_dir=Path(args.motion_dir))
+    elif args.what == "quality":
+        from tracker.bench_quality import markdown, run_quality_bench
+
+        result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), _load_params(args.params))
+        print(markdown(result))
     elif args.what == "speed":
         from tracker.bench_speed import run_speed_bench
 
@@ -222,6 +248,12 @@ def build_parser() -> argparse.ArgumentParser:
     track.add_argument("--out", required=True, help="result file to write")
     track.add_argument("--params", help="parameter JSON (any subset of the tree)")
     track.add_argument("--quiet", action="store_true", help="no progress bar")
+    track.add_argument("--camera", choices=("auto", "upright"), default="auto",
+                       help="auto: find the floor in the first frames and track a camera mounted "
+                            "sideways or upside down as if upright; upright: take the images as they are")
+    track.add_argument("--floor-frame", metavar="CSV",
+                       help="also write the joints in the floor frame "
+                            "(y up, origin on the floor below the camera)")
     track.set_defaults(func=_cmd_track)
 
     ev = sub.add_parser("evaluate", help="joint errors of a result against ground truth")
@@ -264,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_cmd_info)
 
     bench = sub.add_parser("bench", help="benchmarks that print and write JSON")
-    bench.add_argument("what", choices=("render", "track", "speed", "scenes"))
+    bench.add_argument("what", choices=("render", "track", "speed", "scenes", "quality"))
     bench.add_argument("--out-dir", default=str(REPO / "bench_results"))
     bench.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
     bench.add_argument("--frames", type=int, default=20,

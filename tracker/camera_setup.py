@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -31,6 +31,7 @@ from tracker.preprocess import PreprocessParams, preprocess
 from tracker.recording import Frame, Intrinsics, Recording, RecordingError, load_recording
 from tracker.results import ResultError, TrackResult, load_result
 from tracker.track import track_recording
+from tracker.tracker import FrameResult
 
 PRIOR_CONE_DEG = 50.0  # floor normals this far from the (turned) image's up are searched
 TOUCH_M = 0.25  # the subject's lowest points (1st percentile) this near a plane: it stands on it ...
@@ -210,14 +211,15 @@ def turned_recording(rec: Recording, turns: int) -> Recording:
     )  # fmt: skip
 
 
-def track_with_setup(rec: Recording, params: TrackerParams, setup: CameraSetup) -> TrackResult:
+def track_with_setup(rec: Recording, params: TrackerParams, setup: CameraSetup,
+                     on_frame: Callable[[FrameResult, float], None] | None = None) -> TrackResult:
     """Track `rec` as an upright camera would see it: the images turned back by the set-up's
     quarter turns and the floor searched around its "up"; joints come back in `rec`'s camera
     frame (the `state` stays the turned camera's; extras say how it was turned)."""
     turns = setup.quarter_turns
     up = turn_matrix(-turns) @ setup.up
     p = replace(params, preprocess=replace(params.preprocess, floor_up=tuple(float(x) for x in up)))
-    result = track_recording(turned_recording(rec, -turns), p)
+    result = track_recording(turned_recording(rec, -turns), p, on_frame=on_frame)
     back = turn_matrix(turns).T
     extras = {k: (v @ back).astype(np.float32) if k == "joints_raw" else v for k, v in result.extras.items()}
     extras.update(camera_turns=np.array(turns), floor_plane=setup.floor_plane)
