@@ -16,6 +16,7 @@ from tracker.preprocess import (
     UNMEASURED_SURFACE_M,
     BackgroundModel,
     PreprocessParams,
+    _segment,
     hiding_surfaces,
     preprocess,
 )
@@ -302,3 +303,26 @@ def test_hiding_surfaces_mark_floor_occluders_and_unmeasured_edges() -> None:
     assert hide[tuple(edge)] == UNMEASURED_SURFACE_M
     assert hide[far] == 0.0
     assert np.all(hiding_surfaces(depth, result, edge_px=0)[~result.valid] == 0)
+
+
+def test_a_larger_box_beside_the_person_is_not_taken_for_the_subject() -> None:
+    """Segmentation alone, on a flat person shape and a solid box with more frontal area, both
+    standing on the floor 3 m away: how much of its upright rectangle a component fills keeps the
+    person; without that the box would win."""
+    z = np.zeros((K.height, K.width), np.float32)
+    person_px = np.zeros(z.shape, bool)
+    person_px[20:32, 50:60] = True  # head
+    person_px[32:80, 40:70] = True  # torso
+    person_px[32:75, 34:39] = person_px[32:75, 71:76] = True  # arms
+    person_px[80:128, 42:53] = person_px[80:128, 57:68] = True  # legs
+    box_px = np.zeros(z.shape, bool)
+    box_px[60:128, 100:165] = True
+    z[person_px | box_px] = 3.0
+    ray_x, ray_y = K.pixel_rays()
+    cloud = np.stack([z * ray_x, z * ray_y[:, None], z])
+    height = 1.0 - cloud[1]  # camera 1 m above a level floor
+    up = np.array([0.0, -1.0, 0.0])
+    assert box_px.sum() > person_px.sum()
+    solid = _segment(cloud, height, z > 0, K, PreprocessParams(subject_max_fill=2.0), None, up)
+    assert np.array_equal(solid, box_px)
+    assert np.array_equal(_segment(cloud, height, z > 0, K, PARAMS, None, up), person_px)

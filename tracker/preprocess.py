@@ -76,6 +76,10 @@ class PreprocessParams:
             torso) always join.
         track_radius_m: with a previous frame, a component's score falls to half this far from
             the previous subject's centroid.
+        subject_max_fill: a component filling more than this share of its upright bounding
+            rectangle (metres across by metres high) is solid like a box or a door, not a
+            person with limbs and a head; its score falls, to a tenth at 0.25 more (the
+            rectangle spans the 1st to 99th percentiles, so a box fills a little over 1).
         seed: RANSAC random seed (mixed with the frame index), so runs are repeatable.
     """
 
@@ -102,6 +106,7 @@ class PreprocessParams:
     subject_max_height_m: float = 2.3
     merge_behind_m: float = 0.3
     track_radius_m: float = 0.5
+    subject_max_fill: float = 0.75
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -242,7 +247,8 @@ def preprocess(
 
     # 4. Segmentation into depth-continuous components; choose the subject.
     centroid = None if previous is None else previous.centroid
-    subject = _segment(cloud, height, rest, k, params, centroid)
+    up = np.array([0.0, -1.0, 0.0]) if floor is None else _upward(floor[:3])
+    subject = _segment(cloud, height, rest, k, params, centroid, up)
     labels[subject] = SUBJECT
     index = np.flatnonzero(subject)
     points = np.ascontiguousarray(cloud.reshape(3, -1)[:, index].T)
@@ -265,6 +271,13 @@ def _lap(timings: dict[str, float], stage: str, since: float) -> float:
     now = time.perf_counter()
     timings[stage] = now - since
     return now
+
+
+def _upward(normal: np.ndarray) -> np.ndarray:
+    """The floor's unit normal, pointing up (towards the camera's -y side)."""
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    return n if n[1] < 0 else -n
 
 
 def _plane_distance(cloud: np.ndarray, plane: np.ndarray) -> np.ndarray:
@@ -419,14 +432,18 @@ def _segment(
     k: Intrinsics,
     params: PreprocessParams,
     previous_centroid: np.ndarray | None,
+    up: np.ndarray,
 ) -> np.ndarray:
     """The subject's pixels among `mask`: the best plausible component and what belongs to it.
 
-    `height` (H, W) is each point's height above the floor. Components are cut at depth jumps by
+    `height` (H, W) is each point's height above the floor, `up` the floor's normal (camera
+    frame). Components are cut at depth jumps by
     dropping the far pixel of every jump, so no component spans one; the subject then takes in
     adjacent components in front of it or just behind it, and the cut pixels continuous with it.
     """
     z = cloud[2]
+    lateral = np.cross(up, (0.0, 0.0, 1.0))
+    lateral /= max(float(np.linalg.norm(lateral)), 1e-9)
     jump = params.component_jump_m
     cut = _far_side_of_jumps(z, mask, jump)
     count, components, stats, _ = cv2.connectedComponentsWithStats(
@@ -442,6 +459,9 @@ def _segment(
             continue
         depths = z[box][inside]
         score = float(depths @ depths) / (k.fx * k.fy)  # frontal area, m2
+        across = np.quantile(np.tensordot(lateral, cloud[(slice(None), *box)][:, inside], 1), [0.01, 0.99])
+        fill = score / max((across[1] - across[0]) * (high - low), 1e-6)
+        score *= float(np.clip(1.0 - 3.6 * (fill - params.subject_max_fill), 0.1, 1.0))
         if previous_centroid is not None:
             centre = cloud[(slice(None), *box)][:, inside].mean(axis=1)
             offset = np.linalg.norm(centre - previous_centroid) / params.track_radius_m
