@@ -150,3 +150,21 @@ def test_switches_prune_and_threshold(model: BodyModel) -> None:
     assert [o.status for o in out.outcomes] == ["rejected"] and calls == ["head"]
     out = associate(model, [strong], state, 0.0, climb, EvidenceParams(prune=False, max_candidates=0))
     assert [o.status for o in out.outcomes] == ["ignored"]
+
+
+def test_detections_at_the_image_border_are_ignored(model: BodyModel, raised_arm) -> None:
+    """An arm cut by the edge of the view ends there as well: such a 'hand' is not tried, while
+    the same detection away from the border is (and accepted, as above)."""
+    scene, truth, estimate = raised_arm
+    left = anchors(model)["hand"][0]
+    hand = anchor_positions(model, truth[None], left)[0]
+    start = float(scene.objective(estimate[None])[0])
+    size = (INTR.width, INTR.height)
+    for pixel, status in (((40, 0), "ignored"), ((0, 70), "ignored"), ((INTR.width - 2, 70), "ignored"),
+                          ((40, 1), "ignored"), ((40, 2), "accepted")):
+        det = Detection("hand", tuple(float(v) for v in hand), 0.9, pixel, (0.0, -1.0), 1.0)
+        out = associate(model, [det], estimate, start, scene.climb, EvidenceParams(), size)
+        assert out.outcomes[0].status == status, pixel
+    det = Detection("hand", tuple(float(v) for v in hand), 0.9, (40, 0), (0.0, -1.0), 1.0)
+    out = associate(model, [det], estimate, start, scene.climb, EvidenceParams(border_px=0), size)
+    assert out.outcomes[0].status == "accepted"  # the rule switched off

@@ -63,8 +63,11 @@ class Association:
 
 
 def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, score: float,
-              climb: Climb, params: EvidenceParams) -> Association:
-    """Prune, expand and test the detections against the best state of the hill climb."""
+              climb: Climb, params: EvidenceParams,
+              image_size: tuple[int, int] | None = None) -> Association:
+    """Prune, expand and test the detections against the best state of the hill climb. Given
+    the image's (width, height), detections within `border_px` of its edge are ignored: an arm
+    cut by the edge of the view ends there too, and a hand placed there would be wrong."""
     by_label = anchors(model)
     best, best_score, hypotheses = state.copy(), float(score), 0
 
@@ -81,7 +84,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
     for det in detections:
         ranked = nearest(det, best, set())
         dist, anchor = ranked[0]
-        if det.score < params.min_score:
+        if det.score < params.min_score or _at_border(det, image_size, params.border_px):
             outcomes.append(DetectionOutcome(det, "ignored", anchor.name, dist))
         elif params.prune and dist < radius(det) and anchor.name not in explained:
             explained.add(anchor.name)
@@ -116,3 +119,13 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
         if out.status == "pending":
             out.status = "rejected" if out.proposals else "ignored"
     return Association(best, best_score, outcomes, hypotheses)
+
+
+def _at_border(det: Detection, image_size: tuple[int, int] | None, border_px: int) -> bool:
+    """Whether a detection's pixel lies within `border_px` of the image's edge."""
+    if image_size is None:
+        return False
+    u, v = det.pixel
+    width, height = image_size
+    return min(u, v, width - 1 - u, height - 1 - v) < border_px
+

@@ -78,6 +78,8 @@ class EvidenceParams:
     min_gain: float = param(1.0, 0.0, 100.0, "nats", "a correspondence must raise the objective this much")
     min_score: float = param(0.5, 0.0, 1.0, "", "ignore detections the classifier scores lower")
     max_candidates: int = param(4, 0, 16, "", "correspondences tried per frame, best first")
+    border_px: int = param(2, 0, 20, "px", "ignore detections this near the image border, "
+                           "where the view cuts the body rather than a part ending")
     measurement_m: float = param(0.02, 0.002, 0.2, "m", "std of a detection's position")
     prior_root_m: float = param(0.004, 0.0005, 0.2, "m", "how far the root may move for one detection")
     prior_trunk_rad: float = param(0.015, 0.001, 1.0, "rad", "how far the trunk may turn for one")

@@ -155,7 +155,8 @@ class Tracker:
 
             result = self._climb(lik, predict(prev, vel, dyn), prior_fn)
         timings["search"] = time.perf_counter() - t1
-        assoc = self._associate(lik, detections, result, prior_fn, timings)
+        size = (frame.intrinsics.width, frame.intrinsics.height)
+        assoc = self._associate(lik, detections, result, prior_fn, timings, size)
         t2 = time.perf_counter()
         best = assoc.state
         skin = self.model.skin_matrices(best[None])
@@ -223,7 +224,8 @@ class Tracker:
         return found
 
     def _associate(self, lik: DepthLikelihood, detections: list[Detection], result: SearchResult,
-                   prior_fn: Objective | None, timings: dict[str, float]) -> Association:
+                   prior_fn: Objective | None, timings: dict[str, float],
+                   image_size: tuple[int, int]) -> Association:
         """Prune, expand and test the detections against the climb's best pose (combined tracker);
         with evidence off, the climb's result as it is."""
         ep = self.params.evidence
@@ -236,7 +238,7 @@ class Tracker:
             return self._climb(lik, start, prior_fn, passes=ep.climb_passes, steps=search_steps(limb),
                                limb_poses=False)
 
-        out = associate(self.model, detections, result.state, result.score, climb, ep)
+        out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
         timings["evidence"] = time.perf_counter() - t
         return out
 
