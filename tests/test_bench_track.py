@@ -5,7 +5,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tracker.bench_track import compare_table, plot_errors, variants
+from tracker.bench_track import _overall, compare_table, markdown_table, plot_errors, variants
 from tracker.params import TrackerParams
 
 
@@ -36,6 +36,19 @@ def test_compare_table_puts_both_trackers_side_by_side() -> None:
     assert len(lines) == 2 + len(rows) + 1
     assert lines[2].startswith("| walk | 40 | 1.20 | 0.800 | 0.900 |")
     assert lines[-1].startswith("| **all** | 80 | | 0.700 | 0.825 | 60.0 | 35.0 |")
+
+
+def test_single_tracker_table_reads_the_tracker_rows() -> None:
+    """Without --compare each row holds one tracker's numbers under "tracker"."""
+    rows = []
+    for name, p in (("walk", 0.9), ("reach", 0.7)):
+        row = _row(name, p, p)
+        row["tracker"] = dict(row.pop("model_based"), hypotheses_per_frame=1400.0)
+        del row["combined"]
+        rows.append(row)
+    lines = markdown_table(rows, _overall(rows, "tracker")).splitlines()
+    assert lines[2] == "| walk | 40 | 0.900 | 20.0 | 0.80 | 1400 |"
+    assert lines[-1] == "| **all** | 80 | 0.800 | 40.0 | | |"
 
 
 def test_plot_draws_both_trackers(tmp_path: Path) -> None:

@@ -221,8 +221,9 @@ def plot_errors(row: dict, path: Path, width: int = 900, height: int = 420) -> N
 def markdown_table(rows: list[dict], summary: dict) -> str:
     lines = ["| recording | frames | P@10cm | mean error (mm) | frames/s | hypotheses/frame |",
              "| --- | ---: | ---: | ---: | ---: | ---: |"]
-    for r in rows:
-        lines.append(f"| {r['recording']} | {r['frames']} | {r['p_at_10cm']:.3f} | "
+    for row in rows:
+        r = row["tracker"]
+        lines.append(f"| {row['recording']} | {row['frames']} | {r['p_at_10cm']:.3f} | "
                      f"{r['mean_error_mm']:.1f} | {r['fps']:.2f} | {r['hypotheses_per_frame']:.0f} |")
     lines.append(f"| **all** | {summary['frames']} | {summary['p_at_10cm']:.3f} | "
                  f"{summary['mean_error_mm']:.1f} | | |")
