@@ -94,7 +94,7 @@ class EvidenceParams:
 @dataclass(frozen=True)
 class InitParams:
     """Automatic start and recovery. Assumes a person standing roughly upright, facing the
-    camera within about 45 degrees, arms below the shoulders, in the first frames."""
+    camera within about 45 degrees, or crouching, in the first frames."""
 
     fit_frames: int = param(3, 1, 20, "frames", "frames used to fit the body size at the start")
     fit_body: bool = param(True, help="fit overall size and limb lengths at the start")
