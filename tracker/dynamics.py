@@ -13,7 +13,6 @@ from tracker.body import N_DOF, clamp_to_limits, dof_index
 from tracker.params import DynamicsParams
 
 _YAW = dof_index("root.yaw")
-_SPINE = [dof_index(f"{joint}.{axis}") for joint in ("lumbar", "thorax") for axis in ("rx", "ry", "rz")]
 
 
 def wrap_yaw(delta: np.ndarray) -> np.ndarray:
@@ -38,14 +37,7 @@ def predict(previous: np.ndarray, velocity: np.ndarray, params: DynamicsParams) 
 def log_prior(
     states: np.ndarray, previous: np.ndarray, velocity: np.ndarray, params: DynamicsParams
 ) -> np.ndarray:
-    """log N(V_t; damped V_{t-1}, Sigma) up to a constant, for N x D candidate states -> (N,);
-    with `spine_rad`, plus a Gaussian on the spine's angles about upright: where the depth
-    cannot tell a bend at the waist from one at the chest or a tipped pelvis, it keeps the
-    spine from drifting to the ends of its range."""
-    states = np.atleast_2d(states)
-    v = wrap_yaw(states - previous)
+    """log N(V_t; damped V_{t-1}, Sigma) up to a constant, for N x D candidate states -> (N,)."""
+    v = wrap_yaw(np.atleast_2d(states) - previous)
     accel = (v - params.velocity_damping * velocity) / sigmas(params)
-    out = -0.5 * np.sum(accel**2, axis=1)
-    if params.spine_rad > 0:
-        out -= 0.5 * np.sum((states[:, _SPINE] / params.spine_rad) ** 2, axis=1)
-    return out
+    return -0.5 * np.sum(accel**2, axis=1)

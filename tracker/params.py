@@ -45,8 +45,6 @@ class DynamicsParams:
     accel_trans_m: float = param(0.04, 0.001, 0.5, "m/frame^2", "std of root acceleration")
     accel_rot_rad: float = param(0.25, 0.01, 2.0, "rad/frame^2", "std of joint angle acceleration")
     velocity_damping: float = param(0.7, 0.0, 1.0, "", "share of last velocity carried forward")
-    spine_rad: float = param(0.0, 0.0, 3.0, "rad", "std of the spine's bend and twist about "
-                             "upright (0: no pose prior)")
 
 
 @dataclass(frozen=True)

@@ -52,38 +52,9 @@ def _unit(d: int) -> np.ndarray:
     return v
 
 
-# Turning one segment of the trunk alone: a rotation undone, as far as one angle each can, by the
-# joints after it, so the rest keeps its direction. The pelvis: the root's angle against the
-# spine and both hips; the abdomen: the lumbar joint against the thorax. Each angle by itself
-# turns everything after it, which the depth rarely allows once the limbs are placed; without
-# these moves a pelvis turned 25 degrees with the chest turned back, or a bend taken at the
-# waist instead of the chest, stayed so (joints within 3-4 cm, the surface 700-1,100 nats worse).
-COUPLED_MOVES = (
-    ("root.yaw", ("lumbar.ry", "l_hip.ry", "r_hip.ry")),
-    ("root.pitch", ("lumbar.rx", "l_hip.rx", "r_hip.rx")),
-    ("root.roll", ("lumbar.rz", "l_hip.rz", "r_hip.rz")),
-    ("lumbar.rx", ("thorax.rx",)),
-    ("lumbar.ry", ("thorax.ry",)),
-    ("lumbar.rz", ("thorax.rz",)),
-)
-
-
-def _coupled_moves(dofs: list[int]) -> list[list[Move]]:
-    """COUPLED_MOVES whose degrees of freedom are all searched."""
-    index = {d.name: i for i, d in enumerate(DOFS)}
-    chosen = set(dofs)
-    steps = []
-    for root, undo in COUPLED_MOVES:
-        ids = [index[root], *(index[n] for n in undo)]
-        if chosen.issuperset(ids):
-            direction = _unit(ids[0]) - sum(_unit(i) for i in ids[1:])
-            steps.append([Move(ids[0], direction)])
-    return steps
-
-
 def search_steps(dofs: list[int] | None = None) -> list[list[Move]]:
-    """Moves grouped into steps: trunk ones alone (after the root's, the coupled ones), then the
-    limbs' degrees of freedom side by side, one per limb, from the shoulder or hip outward."""
+    """Moves grouped into steps: trunk ones alone, then the limbs' degrees of freedom side by
+    side, one per limb, from the shoulder or hip outward."""
     dofs = list(range(len(DOFS))) if dofs is None else dofs
     trunk: list[list[Move]] = []
     branches: dict[str, list[int]] = {}
@@ -93,8 +64,6 @@ def search_steps(dofs: list[int] | None = None) -> list[list[Move]]:
             branches.setdefault(b, []).append(d)
             continue
         trunk.append([Move(d, _unit(d))])
-    roots = sum(1 for d in dofs if DOFS[d].part == 0)
-    trunk[roots:roots] = _coupled_moves(dofs)
     depth = max((len(v) for v in branches.values()), default=0)
     limbs = [[Move(v[r], _unit(v[r])) for v in branches.values() if r < len(v)] for r in range(depth)]
     return trunk + limbs
