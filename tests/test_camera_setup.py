@@ -113,8 +113,8 @@ def test_track_turns_a_portrait_camera_upright_and_writes_the_floor_frame(tmp_pa
     out, csv = tmp_path / "res.npz", tmp_path / "floor.csv"
     assert main(["track", str(tmp_path / "still.npz"), "--out", str(out), "--floor-frame", str(csv),
                  "--quiet"]) == 0  # fmt: skip
-    err = capsys.readouterr().err.split()
-    assert err[err.index("rolled") + 1] in ("89.9", "90.0", "90.1"), err
+    words = capsys.readouterr().out.split()
+    assert words[words.index("rolled") + 1] in ("89.9", "90.0", "90.1"), words
     result = load_result(out)
     assert int(result.extras["camera_turns"]) == 1
     assert evaluate(result, rec)["p_at_10cm"] > 0.9

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+MIN_CAMERA_HEIGHT_M = 0.2  # `track --camera auto` takes a floor found nearer than this for none
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
 DEFAULT_EXPORT_FPS = 25.0  # the Stanford ToF rate, used when neither --fps nor --recording says
 
@@ -64,9 +65,11 @@ def _cmd_track(args: argparse.Namespace) -> None:
         from tracker.camera_setup import estimate_setup
 
         setup = estimate_setup((rec.frame(i) for i in range(len(rec))), params=params.preprocess)
+        if setup is not None and setup.height_m < MIN_CAMERA_HEIGHT_M:
+            setup = None  # a "floor" at the camera is some other surface, or noise
         if setup is not None:
             print(f"camera {setup.height_m:.2f} m above the floor, tilted {setup.tilt_deg:.1f} deg, "
-                  f"rolled {setup.roll_deg:.1f} deg", file=sys.stderr)
+                  f"rolled {setup.roll_deg:.1f} deg")
     with tqdm(total=len(rec), unit="frame", disable=args.quiet or None, file=sys.stderr) as bar:
 
         def progress(result, seconds: float) -> None:
