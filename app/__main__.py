@@ -67,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        debugger.close()
+        # Exiting: a frame still being tracked (an automatic start takes tens of seconds on a
+        # busy machine) need not finish; the worker thread ends with the process.
+        debugger.close(wait_s=2.0)
         server.stop()
     return 0
 

@@ -95,12 +95,13 @@ class Debugger:
         fps = self._fps_override or self.recording.fps
         return fps if np.isfinite(fps) and fps > 0 else 25.0
 
-    def close(self) -> None:
-        """Stop playback and tracking (the server is the caller's to stop)."""
+    def close(self, wait_s: float = 30.0) -> None:
+        """Stop playback and tracking (the server is the caller's to stop), waiting up to
+        `wait_s` for the frame being tracked."""
         self._closed = True
         self._wake.set()
         self._thread.join(5.0)
-        self.session.close()
+        self.session.close(wait_s)
 
     # --- GUI ---------------------------------------------------------------------------
 
