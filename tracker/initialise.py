@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tracker.body import BODY_TO_CAMERA, JOINT_NAMES, BodyModel, dof_index
-from tracker.preprocess import Preprocessed
+from tracker.preprocess import Preprocessed, up_from_floor
 from tracker.shape import DEFAULT_HEIGHT_M
 
 PELVIS_HEIGHT_RATIO = 0.53  # pelvis (hip centres) above the floor, as a share of stature
@@ -26,11 +26,7 @@ CROUCH_POSE = {"root.pitch": -0.3, "lumbar.rx": 0.6, "thorax.rx": 0.2, "l_hip.rx
 
 def up_vector(pre: Preprocessed) -> np.ndarray:
     """Unit "up" in camera coordinates: the floor normal if there is a floor, else -y."""
-    if pre.floor_plane is not None:
-        n = np.asarray(pre.floor_plane[:3], dtype=np.float64)
-        n /= np.linalg.norm(n)
-        return n if n[1] < 0 else -n
-    return np.array([0.0, -1.0, 0.0])
+    return up_from_floor(pre.floor_plane)
 
 
 def core_points(pre: Preprocessed) -> np.ndarray:

@@ -247,7 +247,7 @@ def preprocess(
 
     # 4. Segmentation into depth-continuous components; choose the subject.
     centroid = None if previous is None else previous.centroid
-    up = np.array([0.0, -1.0, 0.0]) if floor is None else _upward(floor[:3])
+    up = up_from_floor(floor)
     subject = _segment(cloud, height, rest, k, params, centroid, up)
     labels[subject] = SUBJECT
     index = np.flatnonzero(subject)
@@ -273,9 +273,12 @@ def _lap(timings: dict[str, float], stage: str, since: float) -> float:
     return now
 
 
-def _upward(normal: np.ndarray) -> np.ndarray:
-    """The floor's unit normal, pointing up (towards the camera's -y side)."""
-    n = np.asarray(normal, dtype=np.float64)
+def up_from_floor(plane: np.ndarray | None) -> np.ndarray:
+    """Unit "up" in camera coordinates: the floor plane's normal turned upward (towards the
+    camera's -y side), or the camera's -y without a floor."""
+    if plane is None:
+        return np.array([0.0, -1.0, 0.0])
+    n = np.asarray(plane[:3], dtype=np.float64)
     n = n / np.linalg.norm(n)
     return n if n[1] < 0 else -n
 
