@@ -8,7 +8,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from tracker.body import BodyModel
+from tracker.body import DOFS, BodyModel
 from tracker.render import (
     Camera,
     DepthRenderer,
@@ -323,3 +323,44 @@ def test_gl_errors_with_surfaces_follow_the_definition(scene: dict) -> None:
     ref.set_mesh(scene["mesh"])
     ref.set_observation(observed, surface)
     np.testing.assert_allclose(ref.errors(scene["poses"]), got, rtol=0.01)
+
+
+@pytest.mark.parametrize("window", [0, 2])
+def test_cropped_tiles_score_like_whole_images(window: int) -> None:
+    """Tiles holding only the region a batch can change give the whole-image sums: for limb
+    and root moves, a body half out of view, and one whose feet cross the near plane."""
+    from tracker.body import descendants, dof_index
+    from tracker.render_gl import GLDepthRenderer
+
+    model = BodyModel()
+    error_model = ErrorModel(truncation_m=0.1, window=window)
+    cropped = GLDepthRenderer(CAMERA, error_model, batch=16)
+    whole = GLDepthRenderer(CAMERA, error_model, batch=16, crop=False)
+    rng = np.random.default_rng(5)
+    cases = [((0.05, 0.1, 3.0), 0.0, "l_elbow.flex"), ((0.05, 0.1, 3.0), 0.0, "root.x"),
+             ((1.2, 0.0, 3.0), 0.0, "r_shoulder.rz"), ((0.0, 0.3, 0.5), 1.2, "l_knee.flex")]
+    for r in (cropped, whole):
+        r.set_mesh(model.tracking_mesh)
+    for position, pitch, name in cases:
+        base = model.standing_state(position=position, yaw=0.3)
+        base[dof_index("root.pitch")] = pitch
+        observed_state = base.copy()
+        observed_state[6:] += rng.normal(0.0, 0.1, len(base) - 6)
+        observed = whole.render_depth(model.skin_matrices(observed_state[None]))[0]
+        for r in (cropped, whole):
+            r.set_observation(observed)
+        states = np.repeat(base[None], 40, axis=0)  # more than a batch: several atlas fills
+        states[:, dof_index(name)] += np.linspace(-0.5, 0.5, 40) * (0.2 if name == "root.x" else 1.0)
+        skin = model.skin_matrices(states)
+        parts = descendants(DOFS[dof_index(name)].part)
+        base_skin = model.skin_matrices(base[None])[0]
+        want = whole.errors(skin)
+        assert np.ptp(want) > 0.5, name
+        # Equal but for pixel centres exactly on an edge (one pixel: up to the truncation).
+        np.testing.assert_allclose(cropped.errors(skin), want, rtol=1e-4, atol=0.11, err_msg=name)
+        np.testing.assert_allclose(cropped.errors_moving(skin, base_skin, parts), want,
+                                   rtol=2e-3, atol=0.11, err_msg=name)
+    region = cropped.region(model.skin_matrices(model.standing_state((0.0, 0.0, 3.0))[None]))
+    assert 0 < region.w * region.h < 0.5 * CAMERA.width * CAMERA.height  # a real crop
+    cropped.close()
+    whole.close()

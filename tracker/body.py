@@ -157,6 +157,48 @@ LOWER = np.array([d.lower for d in DOFS])
 UPPER = np.array([d.upper for d in DOFS])
 
 
+def _factor_structure() -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """How states become rotation factors: (D, 3F) map from states to F rotation vectors, and
+    per slot j the parts with a j-th factor and that factor's index (applied in order)."""
+    factors: list[tuple[int, np.ndarray]] = []  # (part, D x 3 block of the map)
+    i = 3
+    while i < len(DOFS):
+        dof = DOFS[i]
+        block = np.zeros((len(DOFS), 3))
+        if dof.kind == "rotvec":
+            block[i : i + 3] = np.eye(3)
+            i += 3
+        else:
+            block[i] = dof.axis
+            i += 1
+        factors.append((dof.part, block))
+    per_part: dict[int, list[int]] = {}
+    for f, (part, _) in enumerate(factors):
+        per_part.setdefault(part, []).append(f)
+    slots = []
+    for j in range(max(len(v) for v in per_part.values())):
+        parts = sorted(p for p, v in per_part.items() if len(v) > j)
+        slots.append((np.array(parts), np.array([per_part[p][j] for p in parts])))
+    return np.concatenate([b for _, b in factors], axis=1), slots
+
+
+def _levels() -> list[tuple[np.ndarray, np.ndarray]]:
+    """Non-root parts grouped by depth in the chain, with their parents."""
+    depth = [0] * len(PARENTS)
+    for b, parent in enumerate(PARENTS):
+        if parent >= 0:
+            depth[b] = depth[parent] + 1
+    levels = []
+    for d in range(1, max(depth) + 1):
+        parts = np.array([b for b in range(len(PARENTS)) if depth[b] == d])
+        levels.append((parts, np.array(PARENTS)[parts]))
+    return levels
+
+
+_FACTOR_MAP, _FACTOR_SLOTS = _factor_structure()
+_LEVELS = _levels()
+
+
 def dof_index(name: str) -> int:
     """Position of a named degree of freedom in the state vector."""
     try:
@@ -316,29 +358,20 @@ class BodyModel:
         return state
 
     def local_rotations(self, states: np.ndarray) -> np.ndarray:
-        """N x D states -> N x B x 3 x 3 rotations of each part relative to its parent."""
+        """N x D states -> N x B x 3 x 3 rotations of each part relative to its parent.
+
+        Root: camera placement, then yaw about up, pitch about left, roll about forward; then
+        each joint's factors in state order. All factors go through Rodrigues' formula in one
+        call (the search poses thousands of small batches per frame: per-factor calls cost more
+        than the arithmetic).
+        """
         states = np.asarray(states, dtype=np.float64)
         n = states.shape[0]
+        factors = rotvec_to_matrix((states @ _FACTOR_MAP).reshape(n, -1, 3))
         rot = np.broadcast_to(np.eye(3), (n, self.n_parts, 3, 3)).copy()
-        # Root: camera placement, then yaw about up, pitch about left, roll about forward.
-        yaw, pitch, roll = states[:, 3], states[:, 4], states[:, 5]
-        rot[:, 0] = (
-            BODY_TO_CAMERA
-            @ axis_angle_matrix(np.array([0.0, 1.0, 0.0]), yaw)
-            @ axis_angle_matrix(np.array([1.0, 0.0, 0.0]), pitch)
-            @ axis_angle_matrix(np.array([0.0, 0.0, 1.0]), roll)
-        )
-        i = 6
-        while i < N_DOF:
-            dof = DOFS[i]
-            if dof.kind == "rotvec":
-                rot[:, dof.part] = rot[:, dof.part] @ rotvec_to_matrix(states[:, i : i + 3])
-                i += 3
-            else:
-                rot[:, dof.part] = rot[:, dof.part] @ axis_angle_matrix(
-                    np.array(dof.axis), states[:, i]
-                )
-                i += 1
+        rot[:, 0] = BODY_TO_CAMERA
+        for parts, index in _FACTOR_SLOTS:
+            rot[:, parts] = rot[:, parts] @ factors[:, index]
         return rot
 
     def world_transforms(self, states: np.ndarray) -> np.ndarray:
@@ -346,16 +379,17 @@ class BodyModel:
         states = np.atleast_2d(np.asarray(states, dtype=np.float64))
         n = states.shape[0]
         rot = self.local_rotations(states)
+        r = np.empty_like(rot)
+        t = np.empty((n, self.n_parts, 3))
+        r[:, 0], t[:, 0] = rot[:, 0], states[:, :3]
+        for parts, parents in _LEVELS:  # parents are placed before their children
+            pr = r[:, parents]
+            r[:, parts] = pr @ rot[:, parts]
+            t[:, parts] = np.einsum("nbij,bj->nbi", pr, self._offsets[parts]) + t[:, parents]
         world = np.zeros((n, self.n_parts, 4, 4))
+        world[:, :, :3, :3] = r
+        world[:, :, :3, 3] = t
         world[:, :, 3, 3] = 1.0
-        for b, parent in enumerate(PARENTS):
-            if parent < 0:
-                world[:, b, :3, :3] = rot[:, b]
-                world[:, b, :3, 3] = states[:, :3]
-                continue
-            pw = world[:, parent]
-            world[:, b, :3, :3] = pw[:, :3, :3] @ rot[:, b]
-            world[:, b, :3, 3] = pw[:, :3, :3] @ self._offsets[b] + pw[:, :3, 3]
         return world
 
     def skin_matrices(self, states: np.ndarray) -> np.ndarray:

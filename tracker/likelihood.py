@@ -29,7 +29,8 @@ class DepthLikelihood:
         self.camera = Camera(i.width, i.height, i.fx, i.fy, i.cx, i.cy)
         self.error_model = ErrorModel(truncation_m=params.truncation_m, window=params.window,
                                       contact_m=params.contact_m)
-        self.renderer: DepthRenderer = make_renderer(self.camera, self.error_model, backend, batch)
+        self.renderer: DepthRenderer = make_renderer(self.camera, self.error_model, backend, batch,
+                                                     crop=params.crop)
         self.subject_pixels = 0
         self.evaluated = 0
 

@@ -191,15 +191,17 @@ def make_renderer(
     error_model: ErrorModel,
     backend: Literal["gl", "ref"] = "gl",
     batch: int = 256,
+    crop: bool = True,
 ) -> DepthRenderer:
     """The renderer for `backend`: "gl" (fast; raises OpenGLUnavailable without EGL) or "ref".
 
-    `batch` is how many hypotheses the GL renderer draws per pass (tiles of one atlas).
+    `batch` is how many hypotheses the GL renderer draws per pass (tiles of one atlas); with
+    `crop` its tiles hold only the pixels a batch can change.
     """
     if backend == "gl":
         from tracker.render_gl import GLDepthRenderer
 
-        return GLDepthRenderer(camera, error_model, batch=batch)
+        return GLDepthRenderer(camera, error_model, batch=batch, crop=crop)
     if backend == "ref":
         from tracker.render_ref import RefDepthRenderer
 

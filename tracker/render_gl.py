@@ -18,6 +18,12 @@ per-hypothesis draw, pass and readback overheads. How a batch of up to `batch` i
    observed subject depth, one W x H texture shared by every tile.
 4. The block sums (22 x 18 per tile at 176 x 144) are read back and added per tile on the CPU.
 
+Tiles cover only the batch's region (see `Region`): the pixels the drawn faces can reach in
+any hypothesis of the batch, found from each bone's box of rest-pose vertices. Outside it every
+hypothesis renders what the still parts render, so that part of the error is the same for all
+and is summed once, by one pass over the still image that leaves the region out. A forearm
+move at 3 m then scores ~1,500 pixels per hypothesis instead of 25,344.
+
 Fusing the reduction into the error pass beat a per-pixel error image reduced with
 glGenerateMipmap: on llvmpipe with the 3,000-triangle body at 176 x 144 the error pass plus
 mipmaps cost ~370 us per hypothesis, the fused pass ~85 us, and mip levels after the block sums
@@ -101,21 +107,30 @@ uniform sampler2D observed;  // W x H: r subject depth z, metres, 0 = not subjec
                              // that may hide the body there (ErrorModel): z > 0, -z floor, 0 none
 uniform float contact;
 uniform ivec2 image_size;
-uniform ivec2 tile_size;
+uniform ivec2 offset;        // where the region (what each tile holds) starts in the image
+uniform ivec2 region_size;
+uniform ivec2 tile_size;     // the region padded to whole blocks
+uniform int tile_cols;
+uniform int tiles_used;
+uniform ivec4 exclude;       // image pixels [x0, x1) x [y0, y1) left out of the sums
 uniform vec2 linear_z;       // z = linear_z.x / (linear_z.y - d): window depth d back to z
 uniform float truncation;
 
 out float error;
 
 // The nearer of the tile's drawing and the still parts: what one draw of the whole body gives.
+// Region pixel `local` of the tile at `origin`; outside the region the tile drew nothing.
 float rendered_z(ivec2 origin, ivec2 local) {
-    float d = min(texelFetch(depth, origin + local, 0).r, texelFetch(still, local, 0).r);
+    float d = texelFetch(still, offset + local, 0).r;
+    if (all(greaterThanEqual(local, ivec2(0))) && all(lessThan(local, region_size))) {
+        d = min(d, texelFetch(depth, origin + local, 0).r);
+    }
     return d < 1.0 ? linear_z.x / (linear_z.y - d) : 0.0;
 }
 
-// ErrorModel's per-pixel error at tile-local pixel `local` of the tile starting at `origin`.
+// ErrorModel's per-pixel error at region pixel `local` of the tile starting at `origin`.
 float pixel_error(ivec2 origin, ivec2 local) {
-    vec2 obs = texelFetch(observed, local, 0).rg;
+    vec2 obs = texelFetch(observed, offset + local, 0).rg;
     float zm = obs.r;
     float zr = rendered_z(origin, local);
     if (zr > 0.0 && zm > 0.0) {
@@ -124,7 +139,8 @@ float pixel_error(ivec2 origin, ivec2 local) {
         for (int dy = -WINDOW; dy <= WINDOW; ++dy) {
             for (int dx = -WINDOW; dx <= WINDOW; ++dx) {
                 ivec2 q = local + ivec2(dx, dy);
-                if (all(greaterThanEqual(q, ivec2(0))) && all(lessThan(q, image_size))) {
+                ivec2 p = offset + q;
+                if (all(greaterThanEqual(p, ivec2(0))) && all(lessThan(p, image_size))) {
                     float zq = rendered_z(origin, q);
                     if (zq > 0.0) d = min(d, abs(zq - zm));
                 }
@@ -143,13 +159,19 @@ float pixel_error(ivec2 origin, ivec2 local) {
 
 void main() {
     ivec2 block = ivec2(gl_FragCoord.xy) * BLOCK;  // tiles are whole blocks
-    ivec2 origin = block / tile_size * tile_size;
-    ivec2 first = block - origin;
-    ivec2 last = min(first + BLOCK, image_size);  // tile padding adds nothing
+    ivec2 tile = block / tile_size;
     float sum = 0.0;
-    for (int y = first.y; y < last.y; ++y) {
-        for (int x = first.x; x < last.x; ++x) {
-            sum += pixel_error(origin, ivec2(x, y));
+    if (tile.y * tile_cols + tile.x < tiles_used) {
+        ivec2 origin = tile * tile_size;
+        ivec2 first = block - origin;
+        ivec2 last = min(first + BLOCK, region_size);  // tile padding adds nothing
+        for (int y = first.y; y < last.y; ++y) {
+            for (int x = first.x; x < last.x; ++x) {
+                ivec2 p = offset + ivec2(x, y);
+                if (any(lessThan(p, exclude.xy)) || any(greaterThanEqual(p, exclude.zw))) {
+                    sum += pixel_error(origin, ivec2(x, y));
+                }
+            }
         }
     }
     error = sum;
@@ -169,6 +191,24 @@ def create_context() -> moderngl.Context:
         return moderngl.create_standalone_context(backend="egl", require=GL_VERSION)
     except Exception as exc:  # moderngl/glcontext raise bare Exceptions for every cause
         raise OpenGLUnavailable(_MISSING_GL.format(cause=exc)) from exc
+
+
+@dataclass(frozen=True)
+class Region:
+    """An image rectangle, pixels [x, x + w) x [y, y + h): what each tile of a batch holds."""
+
+    x: int
+    y: int
+    w: int
+    h: int
+
+    @classmethod
+    def whole(cls, camera: Camera) -> Region:
+        return cls(0, 0, camera.width, camera.height)
+
+    @property
+    def empty(self) -> bool:
+        return self.w <= 0 or self.h <= 0
 
 
 @dataclass(frozen=True)
@@ -195,6 +235,22 @@ class AtlasLayout:
             )
         return cls(tile_w, tile_h, cols, rows, block)
 
+    def packing(self, region: Region) -> AtlasLayout:
+        """The layout of as many region-sized tiles as fit this atlas' texture."""
+        b = self.block
+        tile_w, tile_h = -(-region.w // b) * b, -(-region.h // b) * b
+        width, height = self.size
+        return AtlasLayout(tile_w, tile_h, width // tile_w, height // tile_h, b)
+
+    def first(self, n: int) -> AtlasLayout:
+        """The smallest layout with these tiles that holds n of them: rows filled first."""
+        cols = min(n, self.cols)
+        return AtlasLayout(self.tile_w, self.tile_h, cols, -(-n // cols), self.block)
+
+    @property
+    def capacity(self) -> int:
+        return self.cols * self.rows
+
     @property
     def size(self) -> tuple[int, int]:
         return self.cols * self.tile_w, self.rows * self.tile_h
@@ -203,14 +259,10 @@ class AtlasLayout:
     def sums_size(self) -> tuple[int, int]:
         return self.size[0] // self.block, self.size[1] // self.block
 
-    def used_rows(self, n: int) -> int:
-        """Block rows that hold the first n tiles: the error pass skips the rest."""
-        return math.ceil(n / self.cols) * self.tile_h // self.block
-
     def tile_sums(self, block_sums: np.ndarray, n: int) -> np.ndarray:
-        """Block sums of the atlas' first tile rows -> (n,) float64 sums of the first n tiles."""
+        """(rows x cols tiles) block sums -> (n,) float64 sums of the first n tiles."""
         b = self.block
-        tiles = block_sums.reshape(-1, self.tile_h // b, self.cols, self.tile_w // b)
+        tiles = block_sums.reshape(self.rows, self.tile_h // b, self.cols, self.tile_w // b)
         return tiles.sum(axis=(1, 3), dtype=np.float64).reshape(-1)[:n]
 
     def cut_tiles(self, atlas: np.ndarray, n: int, width: int, height: int) -> np.ndarray:
@@ -247,27 +299,48 @@ class _Atlas:
         prog["depth"] = 1
         prog["observed"] = 2
         prog["still"] = 3
-        prog["image_size"] = (camera.width, camera.height)
-        prog["tile_size"] = (layout.tile_w, layout.tile_h)
+        if "image_size" in prog:  # only the window reads it
+            prog["image_size"] = (camera.width, camera.height)
         prog["linear_z"] = _linear_z(camera)
         prog["truncation"] = model.truncation_m
         prog["contact"] = model.contact_m
+        self.program = prog
         self.fullscreen = ctx.vertex_array(prog, [])
+
+    def error_pass(self, target: moderngl.Framebuffer, layout: AtlasLayout, n: int,
+                   region: Region, exclude: Region | None = None) -> np.ndarray:
+        """Sum the errors of the first n tiles of `layout` into `target`; read them back."""
+        prog = self.program
+        prog["offset"] = (region.x, region.y)
+        prog["region_size"] = (region.w, region.h)
+        prog["tile_size"] = (layout.tile_w, layout.tile_h)
+        prog["tile_cols"] = layout.cols
+        prog["tiles_used"] = n
+        ex = exclude or Region(0, 0, 0, 0)
+        prog["exclude"] = (ex.x, ex.y, ex.x + ex.w, ex.y + ex.h)
         w, h = layout.sums_size
-        self.readback = np.empty((h, w), np.float32)
+        target.viewport = (0, 0, w, h)
+        target.use()
+        self.fullscreen.render(moderngl.TRIANGLES, vertices=3)
+        sums = np.empty((h, w), np.float32)
+        target.read_into(sums, viewport=(0, 0, w, h), components=1, dtype="f4")
+        return layout.tile_sums(sums, n)
 
 
 class GLDepthRenderer(DepthRenderer):
     """DepthRenderer on moderngl/EGL; `batch` hypotheses per draw, one GL context each.
 
     Every call makes its own context current, so several renderers can live side by side.
+    With `crop` (the default) tiles hold only the region a batch can change (see `Region`).
     """
 
-    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int = 256) -> None:
+    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int = 256,
+                 crop: bool = True) -> None:
         super().__init__(camera, error_model)
         if batch < 1:
             raise ValueError(f"batch must be >= 1, got {batch}")
         self.batch = batch
+        self.crop = crop
         self.ctx = create_context()
         try:
             with self.ctx:
@@ -284,6 +357,10 @@ class GLDepthRenderer(DepthRenderer):
                 self._still_fbo = self.ctx.framebuffer(depth_attachment=self._still)
                 self._still_fbo.clear(depth=1.0)
                 self._still_blank = True
+                # The error of the still image outside a batch's region: one whole-image tile.
+                self._rest_layout = AtlasLayout.for_camera(camera, 1, self._max_size, BLOCK)
+                rest = self.ctx.texture(self._rest_layout.sums_size, 1, dtype="f4")
+                self._rest_fbo = self.ctx.framebuffer(color_attachments=[rest])
         except Exception:  # e.g. a batch too big for the GPU: give the context back
             self.ctx.release()
             raise
@@ -293,14 +370,13 @@ class GLDepthRenderer(DepthRenderer):
         self._vao: moderngl.VertexArray | None = None
         self._attributes: list[tuple[moderngl.Buffer, str, str]] = []
         self._splits: dict[frozenset[int], tuple[moderngl.VertexArray, moderngl.VertexArray] | None] = {}
+        self._boxes: dict[frozenset[int] | None, tuple[np.ndarray, np.ndarray]] = {}
 
     def _make_depth_program(self) -> moderngl.Program:
         cam = self.camera
         n, f = cam.near, cam.far
         prog = self.ctx.program(vertex_shader=_DEPTH_VS, fragment_shader=_DEPTH_FS)
         prog["focal"] = (cam.fx, cam.fy)
-        prog["centre"] = (cam.cx + 0.5, cam.cy + 0.5)
-        prog["image_size"] = (cam.width, cam.height)
         prog["clip_z"] = ((f + n) / (f - n), -2.0 * f * n / (f - n))
         prog["bones"] = 0
         return prog
@@ -328,6 +404,7 @@ class GLDepthRenderer(DepthRenderer):
             self._mesh_objects = [vertices, bones, weights, self._bones]
             self._vao = self._faces_vao(mesh.faces)
             self._splits = {}
+            self._boxes = {}
 
     def _faces_vao(self, faces: np.ndarray) -> moderngl.VertexArray:
         """A vertex array drawing these faces of the current mesh (kept until the next mesh)."""
@@ -337,19 +414,67 @@ class GLDepthRenderer(DepthRenderer):
         self._mesh_objects += [vao, index]
         return vao
 
+    def _moving_faces(self, moving: frozenset[int]) -> np.ndarray:
+        """Mask of the faces that move with these bones: any vertex with weight on one."""
+        mesh = self.mesh
+        on_moving = np.isin(mesh.bone_indices, list(moving)) & (mesh.bone_weights > 0)
+        return on_moving.any(axis=1)[mesh.faces].any(axis=1)
+
     def _split(self, moving: frozenset[int]) -> tuple[moderngl.VertexArray, moderngl.VertexArray] | None:
-        """(moving faces, still faces) for a set of moving bones: a face moves if any of its
-        vertices has weight on a moving bone. None when every face moves."""
+        """(moving faces, still faces) for a set of moving bones. None when every face moves."""
         if moving not in self._splits:
-            mesh = self.mesh
-            on_moving = np.isin(mesh.bone_indices, list(moving)) & (mesh.bone_weights > 0)
-            face_moves = on_moving.any(axis=1)[mesh.faces].any(axis=1)
+            face_moves = self._moving_faces(moving)
             if face_moves.all():
                 self._splits[moving] = None
             else:
-                self._splits[moving] = (self._faces_vao(mesh.faces[face_moves]),
-                                        self._faces_vao(mesh.faces[~face_moves]))
+                faces = self.mesh.faces
+                self._splits[moving] = (self._faces_vao(faces[face_moves]),
+                                        self._faces_vao(faces[~face_moves]))
         return self._splits[moving]
+
+    def _bone_boxes(self, moving: frozenset[int] | None) -> tuple[np.ndarray, np.ndarray]:
+        """(bones K, K x 8 x 4 corners): for each bone with weight on a vertex of the drawn
+        faces (all faces: None), the corners of the rest-pose box of those vertices.
+
+        A skinned vertex is a weighted mean of its bones' transforms of its rest position, so it
+        lies in the convex hull of the transformed boxes: their corners bound where it can go.
+        """
+        if moving not in self._boxes:
+            mesh = self.mesh
+            faces = mesh.faces if moving is None else mesh.faces[self._moving_faces(moving)]
+            vertices = np.unique(faces)
+            bones, corners = [], []
+            for k in np.unique(mesh.bone_indices[vertices][mesh.bone_weights[vertices] > 0]):
+                on_k = ((mesh.bone_indices[vertices] == k) & (mesh.bone_weights[vertices] > 0)).any(1)
+                p = mesh.rest_vertices[vertices[on_k]]
+                lo, hi = p.min(axis=0), p.max(axis=0)
+                box = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                for z in (lo[2], hi[2])])
+                bones.append(int(k))
+                corners.append(box)
+            self._boxes[moving] = (np.array(bones, np.int64), np.array(corners))
+        return self._boxes[moving]
+
+    def region(self, skin_matrices: np.ndarray, moving: frozenset[int] | None = None) -> Region:
+        """The image pixels whose error the drawn faces (those of `moving`, or all) can change
+        in any of these poses: their projected bounds, widened by the error window."""
+        cam = self.camera
+        whole = Region.whole(cam)
+        if not self.crop:
+            return whole
+        bones, corners = self._bone_boxes(moving)
+        x = np.einsum("nkij,kcj->nkci", skin_matrices[:, bones, :3, :].astype(np.float64), corners)
+        z = x[..., 2]
+        if z.min() <= cam.near:  # the near plane cuts some face: keep the whole image
+            return whole
+        u = cam.fx * x[..., 0] / z + cam.cx
+        v = cam.fy * x[..., 1] / z + cam.cy
+        pad = 1 + self.error_model.window  # pixel centres are at integers; then the window
+        x0 = max(0, math.floor(u.min()) - pad)
+        y0 = max(0, math.floor(v.min()) - pad)
+        x1 = min(cam.width, math.ceil(u.max()) + pad + 1)
+        y1 = min(cam.height, math.ceil(v.max()) + pad + 1)
+        return Region(x0, y0, x1 - x0, y1 - y0)
 
     def set_observation(self, subject_depth: np.ndarray, surface: np.ndarray | None = None) -> None:
         super().set_observation(subject_depth, surface)
@@ -360,7 +485,7 @@ class GLDepthRenderer(DepthRenderer):
         m = self._checked(skin_matrices, need_observation=True)
         with self.ctx:
             self._clear_still()
-            return self._score_batches(m, self._vao)
+            return self._score_batches(m, self._vao, self.region(m))
 
     def errors_moving(
         self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
@@ -372,31 +497,54 @@ class GLDepthRenderer(DepthRenderer):
             split = self._split(frozenset(moving))
             if split is None:
                 self._clear_still()
-                return self._score_batches(m, self._vao)
+                return self._score_batches(m, self._vao, self.region(m))
             moving_vao, still_vao = split
             self._draw_still(self._checked(base[None], need_observation=False), still_vao)
-            return self._score_batches(m, moving_vao)
+            return self._score_batches(m, moving_vao, self.region(m, frozenset(moving)))
 
-    def _score_batches(self, m: np.ndarray, vao: moderngl.VertexArray) -> np.ndarray:
+    def _score_batches(self, m: np.ndarray, vao: moderngl.VertexArray, region: Region) -> np.ndarray:
+        """Error sums: the region's, per hypothesis, plus the still image's outside it."""
+        atlas, cam = self._atlas, self.camera
+        rest = 0.0
+        if region != Region.whole(cam):  # what no hypothesis changes, summed once
+            self._still.use(1)
+            self._observed.use(2)
+            self._still.use(3)
+            self.ctx.enable_only(moderngl.NOTHING)
+            rest = float(atlas.error_pass(self._rest_fbo, self._rest_layout, 1, Region.whole(cam),
+                                          exclude=region)[0])
+        if region.empty:
+            return np.full(len(m), rest)
         out = np.empty(len(m), np.float64)
-        for start in range(0, len(m), self.batch):
-            chunk = m[start : start + self.batch]
-            out[start : start + len(chunk)] = self._score(self._atlas, chunk, vao)
-        return out
+        packing = atlas.layout.packing(region)
+        chunk = min(self.batch, packing.capacity)
+        for start in range(0, len(m), chunk):
+            part = m[start : start + chunk]
+            out[start : start + len(part)] = self._score(atlas, part, vao, packing.first(len(part)),
+                                                         region)
+        return out + rest
 
     def _clear_still(self) -> None:
         if not self._still_blank:
             self._still_fbo.clear(depth=1.0)
             self._still_blank = True
 
+    def _set_tiles(self, layout: AtlasLayout, atlas_size: tuple[int, int], region: Region) -> None:
+        """Point the depth program at `layout`'s tiles, each holding `region` of the image."""
+        prog = self._depth_prog
+        cam = self.camera
+        prog["centre"] = (cam.cx + 0.5 - region.x, cam.cy + 0.5 - region.y)
+        prog["image_size"] = (region.w, region.h)
+        prog["tile_size"] = (layout.tile_w, layout.tile_h)
+        prog["tile_cols"] = layout.cols
+        prog["atlas_size"] = atlas_size
+
     def _draw_still(self, base: np.ndarray, vao: moderngl.VertexArray) -> None:
         """Depth-render the still faces in the base pose into the W x H still target."""
         cam = self.camera
         self._upload_bones(base)
-        prog = self._depth_prog
-        prog["tile_size"] = (cam.width, cam.height)
-        prog["tile_cols"] = 1
-        prog["atlas_size"] = (cam.width, cam.height)
+        whole = Region.whole(cam)
+        self._set_tiles(AtlasLayout(cam.width, cam.height, 1, 1, 1), (cam.width, cam.height), whole)
         self._still_fbo.use()
         self._still_fbo.clear(depth=1.0)
         self._still_blank = False
@@ -416,19 +564,23 @@ class GLDepthRenderer(DepthRenderer):
             if self._single is None:
                 self._single = self._make_atlas(1, 1)
             self._clear_still()
-            return np.array([self._score(self._single, m[i : i + 1], self._vao)[0] for i in range(len(m))])
+            whole, layout = Region.whole(self.camera), self._single.layout
+            return np.array([self._score(self._single, m[i : i + 1], self._vao, layout, whole)[0]
+                             for i in range(len(m))])
 
     def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=False)
-        cam, layout = self.camera, self._atlas.layout
+        cam, atlas = self.camera, self._atlas
         out = np.empty((len(m), cam.height, cam.width), np.float32)
-        w, h = layout.size
         a, b = _linear_z(cam)
         with self.ctx:
             for start in range(0, len(m), self.batch):
                 chunk = m[start : start + self.batch]
-                self._draw(self._atlas, chunk, self._vao)
-                d = np.frombuffer(self._atlas.depth.read(), np.float32).reshape(h, w)
+                layout = atlas.layout.first(len(chunk))
+                self._draw(atlas, chunk, self._vao, layout, Region.whole(cam))
+                w, h = layout.size
+                full_w, full_h = atlas.layout.size
+                d = np.frombuffer(atlas.depth.read(), np.float32).reshape(full_h, full_w)[:h, :w]
                 d = layout.cut_tiles(d, len(chunk), cam.width, cam.height)
                 with np.errstate(divide="ignore"):
                     out[start : start + len(chunk)] = np.where(d < 1.0, a / (b - d), 0.0)
@@ -438,34 +590,24 @@ class GLDepthRenderer(DepthRenderer):
         """Release the GL context and everything made in it."""
         self.ctx.release()
 
-    def _draw(self, atlas: _Atlas, m: np.ndarray, vao: moderngl.VertexArray) -> None:
-        """Depth-render hypotheses m (n <= tiles, B, 4, 4) into atlas' tiles 0..n-1."""
-        layout = atlas.layout
+    def _draw(self, atlas: _Atlas, m: np.ndarray, vao: moderngl.VertexArray, layout: AtlasLayout,
+              region: Region) -> None:
+        """Depth-render hypotheses m (n <= layout's tiles) into tiles 0..n-1, each `region`."""
         self._upload_bones(m)
-        prog = self._depth_prog
-        prog["tile_size"] = (layout.tile_w, layout.tile_h)
-        prog["tile_cols"] = layout.cols
-        prog["atlas_size"] = layout.size
+        self._set_tiles(layout, atlas.layout.size, region)
         atlas.depth_fbo.use()
-        used_h = math.ceil(len(m) / layout.cols) * layout.tile_h
-        atlas.depth_fbo.clear(depth=1.0, viewport=(0, 0, layout.size[0], used_h))
+        w, h = layout.size
+        atlas.depth_fbo.clear(depth=1.0, viewport=(0, 0, w, h))
         self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.front_face = "cw"  # outward CCW faces look clockwise with y down
         vao.render(moderngl.TRIANGLES, instances=len(m))
 
-    def _score(self, atlas: _Atlas, m: np.ndarray, vao: moderngl.VertexArray) -> np.ndarray:
-        """Error sums of hypotheses m (n <= tiles): draw, error pass, read block sums."""
-        self._draw(atlas, m, vao)
-        layout = atlas.layout
-        used = (0, 0, layout.sums_size[0], layout.used_rows(len(m)))
-        atlas.sums_fbo.viewport = used
-        atlas.sums_fbo.use()
+    def _score(self, atlas: _Atlas, m: np.ndarray, vao: moderngl.VertexArray, layout: AtlasLayout,
+               region: Region) -> np.ndarray:
+        """Error sums of hypotheses m over `region`: draw, error pass, read block sums."""
+        self._draw(atlas, m, vao, layout, region)
         self.ctx.enable_only(moderngl.NOTHING)
         atlas.depth.use(1)
         self._observed.use(2)
         self._still.use(3)
-        atlas.fullscreen.render(moderngl.TRIANGLES, vertices=3)
-        # Read back only the block rows in use: a small batch costs a small readback.
-        part = atlas.readback[: used[3]]
-        atlas.sums_fbo.read_into(part, viewport=used, components=1, dtype="f4")
-        return layout.tile_sums(part, len(m))
+        return atlas.error_pass(atlas.sums_fbo, layout, len(m), region)
