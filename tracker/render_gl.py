@@ -356,7 +356,7 @@ class GLDepthRenderer(DepthRenderer):
                 self._still.compare_func = ""
                 self._still_fbo = self.ctx.framebuffer(depth_attachment=self._still)
                 self._still_fbo.clear(depth=1.0)
-                self._still_blank = True
+                self._still_key: tuple[frozenset[int], bytes] | None = None  # what it holds
                 # The error of the still image outside a batch's region: one whole-image tile.
                 self._rest_layout = AtlasLayout.for_camera(camera, 1, self._max_size, BLOCK)
                 rest = self.ctx.texture(self._rest_layout.sums_size, 1, dtype="f4")
@@ -371,6 +371,7 @@ class GLDepthRenderer(DepthRenderer):
         self._attributes: list[tuple[moderngl.Buffer, str, str]] = []
         self._splits: dict[frozenset[int], tuple[moderngl.VertexArray, moderngl.VertexArray] | None] = {}
         self._boxes: dict[frozenset[int] | None, tuple[np.ndarray, np.ndarray]] = {}
+        self._subject_counts = np.zeros((camera.height + 1, camera.width + 1), np.int64)
 
     def _make_depth_program(self) -> moderngl.Program:
         cam = self.camera
@@ -405,6 +406,7 @@ class GLDepthRenderer(DepthRenderer):
             self._vao = self._faces_vao(mesh.faces)
             self._splits = {}
             self._boxes = {}
+            self._clear_still()
 
     def _faces_vao(self, faces: np.ndarray) -> moderngl.VertexArray:
         """A vertex array drawing these faces of the current mesh (kept until the next mesh)."""
@@ -480,41 +482,72 @@ class GLDepthRenderer(DepthRenderer):
         super().set_observation(subject_depth, surface)
         with self.ctx:
             self._observed.write(np.ascontiguousarray(np.stack([self.observation, self.surface], -1)))
+        # Subject pixels above and left of each pixel corner: counts in any rectangle.
+        counts = np.zeros((self.camera.height + 1, self.camera.width + 1), np.int64)
+        counts[1:, 1:] = (self.observation > 0).cumsum(0).cumsum(1)
+        self._subject_counts = counts
 
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=True)
         with self.ctx:
             self._clear_still()
-            return self._score_batches(m, self._vao, self.region(m))
+            region = self.region(m)
+            return self._score_batches(m, self._vao, region) + self._unexplained_outside(region)
 
     def errors_moving(
-        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
+        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int],
+        base_error: float | None = None,
     ) -> np.ndarray:
         """The faces no hypothesis moves are drawn once, in `base`; per hypothesis only the
-        moving ones, and the error pass takes the nearer of the two depths."""
+        moving ones, and the error pass takes the nearer of the two depths.
+
+        The error outside the batch's region is the same for every hypothesis: with the base's
+        own error sum known it is that less the base's inside the region (one more tile),
+        else one pass over the still image sums it.
+        """
         m = self._checked(skin_matrices, need_observation=True)
         with self.ctx:
             split = self._split(frozenset(moving))
             if split is None:
                 self._clear_still()
-                return self._score_batches(m, self._vao, self.region(m))
+                region = self.region(m)
+                return self._score_batches(m, self._vao, region) + self._unexplained_outside(region)
             moving_vao, still_vao = split
-            self._draw_still(self._checked(base[None], need_observation=False), still_vao)
-            return self._score_batches(m, moving_vao, self.region(m, frozenset(moving)))
+            b = self._checked(base[None], need_observation=False)
+            self._draw_still(b, still_vao, frozenset(moving))
+            if base_error is not None:
+                m = np.concatenate([m, b])
+            region = self.region(m, frozenset(moving))
+            if region == Region.whole(self.camera):
+                out = self._score_batches(m, moving_vao, region)
+                return out[:-1] if base_error is not None else out
+            if base_error is not None:
+                inside = self._score_batches(m, moving_vao, region)
+                return inside[:-1] + (base_error - inside[-1])
+            return self._score_batches(m, moving_vao, region) + self._still_outside(region)
+
+    def _unexplained_outside(self, region: Region) -> float:
+        """Error outside `region` with nothing drawn there: the truncation per subject pixel."""
+        counts = self._subject_counts
+        inside = (counts[region.y + region.h, region.x + region.w] - counts[region.y, region.x + region.w]
+                  - counts[region.y + region.h, region.x] + counts[region.y, region.x])
+        return float(counts[-1, -1] - inside) * self.error_model.truncation_m
+
+    def _still_outside(self, region: Region) -> float:
+        """Error of the still image outside `region`: one whole-image pass that leaves it out."""
+        self._still.use(1)
+        self._observed.use(2)
+        self._still.use(3)
+        self.ctx.enable_only(moderngl.NOTHING)
+        whole = Region.whole(self.camera)
+        return float(self._atlas.error_pass(self._rest_fbo, self._rest_layout, 1, whole,
+                                            exclude=region)[0])
 
     def _score_batches(self, m: np.ndarray, vao: moderngl.VertexArray, region: Region) -> np.ndarray:
-        """Error sums: the region's, per hypothesis, plus the still image's outside it."""
-        atlas, cam = self._atlas, self.camera
-        rest = 0.0
-        if region != Region.whole(cam):  # what no hypothesis changes, summed once
-            self._still.use(1)
-            self._observed.use(2)
-            self._still.use(3)
-            self.ctx.enable_only(moderngl.NOTHING)
-            rest = float(atlas.error_pass(self._rest_fbo, self._rest_layout, 1, Region.whole(cam),
-                                          exclude=region)[0])
+        """Error sums of the hypotheses inside `region` (tiles of the region's size)."""
         if region.empty:
-            return np.full(len(m), rest)
+            return np.zeros(len(m))
+        atlas = self._atlas
         out = np.empty(len(m), np.float64)
         packing = atlas.layout.packing(region)
         chunk = min(self.batch, packing.capacity)
@@ -522,12 +555,12 @@ class GLDepthRenderer(DepthRenderer):
             part = m[start : start + chunk]
             out[start : start + len(part)] = self._score(atlas, part, vao, packing.first(len(part)),
                                                          region)
-        return out + rest
+        return out
 
     def _clear_still(self) -> None:
-        if not self._still_blank:
+        if self._still_key is not None:
             self._still_fbo.clear(depth=1.0)
-            self._still_blank = True
+            self._still_key = None
 
     def _set_tiles(self, layout: AtlasLayout, atlas_size: tuple[int, int], region: Region) -> None:
         """Point the depth program at `layout`'s tiles, each holding `region` of the image."""
@@ -539,15 +572,21 @@ class GLDepthRenderer(DepthRenderer):
         prog["tile_cols"] = layout.cols
         prog["atlas_size"] = atlas_size
 
-    def _draw_still(self, base: np.ndarray, vao: moderngl.VertexArray) -> None:
-        """Depth-render the still faces in the base pose into the W x H still target."""
+    def _draw_still(self, base: np.ndarray, vao: moderngl.VertexArray, moving: frozenset[int]) -> None:
+        """Depth-render the still faces in the base pose into the W x H still target, unless
+        it holds them already: they depend only on the bones outside `moving` (a search step's
+        fine grid after its coarse one, with the base changed only in the step's parts)."""
+        still_bones = [b for b in range(self._n_bones) if b not in moving]
+        key = (moving, base[0, still_bones].tobytes())
+        if key == self._still_key:
+            return
         cam = self.camera
         self._upload_bones(base)
         whole = Region.whole(cam)
         self._set_tiles(AtlasLayout(cam.width, cam.height, 1, 1, 1), (cam.width, cam.height), whole)
         self._still_fbo.use()
         self._still_fbo.clear(depth=1.0)
-        self._still_blank = False
+        self._still_key = key
         self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.front_face = "cw"
         vao.render(moderngl.TRIANGLES, instances=1)

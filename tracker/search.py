@@ -154,9 +154,9 @@ def hill_climb(
                         combined, gains = combined + (cands[j] - best), gains + 1
                 if s[i] > best_score:
                     best, best_score = cands[i].copy(), float(s[i])
-                if gains > 1:
+                if gains > 1:  # differs from the best only in this step's parts
                     combined = np.clip(combined, LOWER, UPPER)
-                    c = float(score(combined[None])[0])
+                    c = float(score(combined[None], parts)[0])
                     if c > best_score:
                         best, best_score = combined, c
         result.pass_scores.append(best_score)
