@@ -186,3 +186,16 @@ def test_cli_track_and_evaluate_a_short_recording(tmp_path: Path, model, rendere
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)
     assert metrics["frames"] == 12 and metrics["p_at_10cm"] > 0.9
+
+
+def test_tracking_mesh_size_is_a_parameter_that_can_change_live() -> None:
+    from tracker.tracker import Tracker
+
+    params = TrackerParams.from_dict({"likelihood": {"mesh_faces": 1000}})
+    tracker = Tracker(params)
+    assert abs(len(tracker.model.tracking_mesh.faces) - 1000) <= 10
+    shape = tracker.model.shape
+    tracker.set_params(params.replace_path("likelihood.mesh_faces", 1500))
+    assert abs(len(tracker.model.tracking_mesh.faces) - 1500) <= 10
+    assert tracker.model.shape == shape
+    tracker.close()

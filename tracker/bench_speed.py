@@ -1,9 +1,12 @@
 """`python -m tracker bench speed`: where the time goes, and what each speed lever buys and costs.
 
-Two parts, each measured side by side in one run so that a busy machine slows every case alike:
+Three parts; the renderer ones take turns window by window so that a busy machine slows
+every case alike:
 
 - renderer variants: hypotheses/s of one-at-a-time drawing (the naive baseline), batched
-  whole-body drawing, and batched drawing of only the parts a search step moves (forearm, arm);
+  whole-body drawing, and batched drawing of only the parts a search step moves (forearm, arm),
+  each with whole-image tiles and with tiles cropped to what the batch can change;
+- scaling: hypotheses/s against image size and the tracking mesh's triangle count;
 - tracker configurations: end-to-end frames/s (wall clock and CPU seconds per frame), median
   milliseconds per stage, hypotheses per frame, and P@10cm, on the first frames of recordings,
   so that a speed gain that costs accuracy shows.
@@ -14,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -23,59 +27,120 @@ from tracker.body import DOFS, BodyModel, descendants, dof_index
 from tracker.evaluate import evaluate
 from tracker.params import TrackerParams
 from tracker.recording import Recording, load_recording
-from tracker.render import ErrorModel
+from tracker.render import Camera, ErrorModel
 from tracker.render_gl import GLDepthRenderer
 from tracker.track import STAGES, track_recording
 
 CONFIGS: dict[str, dict] = {
     "combined (default)": {},
-    "combined, whole body redrawn": {"draw_moving_only": False},
+    "combined, tiles not cropped": {"likelihood": {"crop": False}},
+    "combined, unoptimised (whole body, whole image)": {"draw_moving_only": False,
+                                                        "likelihood": {"crop": False}},
     "model-based only": {"evidence": {"use": False}},
-    "combined, half-resolution likelihood": {"likelihood": {"downsample": 2}},
+    "combined, 1,500-triangle mesh": {"likelihood": {"mesh_faces": 1500}},
     "combined, 2 passes": {"search": {"max_passes": 2}},
+    "combined, half-resolution likelihood": {"likelihood": {"downsample": 2}},
 }
+SIZES = ((176, 144), (320, 240), (640, 480))
+TRIANGLES = (1000, 1500, 3000, 6000, 12000)
+
+
+class _Bench:
+    """A standing body at 3 m, one renderer per variant, and pools of perturbed poses."""
+
+    def __init__(self, camera: Camera, faces: int | None = None, batch: int = 256) -> None:
+        self.body = BodyModel(tracking_faces=faces)
+        self.base = self.body.standing_state((0.0, 0.0, 3.0))
+        self.rng = np.random.default_rng(0)
+        observed = self.base.copy()
+        observed[6:] += self.rng.normal(0.0, 0.05, len(observed) - 6)
+        self.renderers = {}
+        for crop in (False, True):
+            r = GLDepthRenderer(camera, ErrorModel(truncation_m=0.1), batch=batch, crop=crop)
+            r.set_mesh(self.body.tracking_mesh)
+            r.set_observation(r.render_depth(self.body.skin_matrices(observed[None]))[0])
+            self.renderers[crop] = r
+        self.base_skin = self.body.skin_matrices(self.base[None])[0]
+        self.base_error = float(self.renderers[False].errors(self.base_skin[None])[0])
+
+    def pool(self, parts: frozenset[int]) -> np.ndarray:
+        """1,024 poses moving only these parts' degrees of freedom."""
+        dofs = [d for d, dof in enumerate(DOFS) if dof.part in parts and d >= 3]
+        states = np.repeat(self.base[None], 1024, axis=0)
+        states[:, dofs] += self.rng.normal(0.0, 0.3, (1024, len(dofs)))
+        return self.body.skin_matrices(states).astype(np.float32)
+
+    def scorer(self, parts: frozenset[int] | None, crop: bool) -> Callable[[np.ndarray], np.ndarray]:
+        """errors of the whole body (parts None) or of moves of these parts only; cropped
+        scoring is given the base's error, as the search gives it."""
+        r = self.renderers[crop]
+        if parts is None:
+            return r.errors
+        base_error = self.base_error if crop else None
+        return lambda m: r.errors_moving(m, self.base_skin, parts, base_error)
+
+    def close(self) -> None:
+        for r in self.renderers.values():
+            r.close()
+
+
+def _take_turns(cases: list[tuple[Callable[[np.ndarray], np.ndarray], np.ndarray, int]],
+                seconds: float) -> np.ndarray:
+    """Best hypotheses/s of each (score, pool, batch) case, windows taken in turn so that a
+    busy spell on a shared machine slows every case alike."""
+    for score, pool, n in cases:
+        score(pool[:n])  # warm up: shader variants, first-touch of the atlas
+    rounds = max(1, round(seconds / WINDOW_S))
+    rates = np.array([[_window(score, pool, n, r * n) for score, pool, n in cases]
+                      for r in range(rounds)])
+    return rates.max(axis=0)
+
+
+def _moves() -> dict[str, frozenset[int] | None]:
+    return {"whole body": None, "arm": descendants(DOFS[dof_index("l_shoulder.rx")].part),
+            "forearm": descendants(DOFS[dof_index("l_elbow.flex")].part)}
 
 
 def renderer_rates(seconds: float = 4.0, batch: int = 48) -> list[dict]:
-    """Hypotheses/s of each renderer variant at 176 x 144, taking turns window by window."""
-    body = BodyModel()
-    camera = _camera(176, 144)
-    base = body.standing_state((0.0, 0.0, 2.5))
-    rng = np.random.default_rng(0)
-    renderer = GLDepthRenderer(camera, ErrorModel(truncation_m=0.1), batch=256)
-    renderer.set_mesh(body.tracking_mesh)
-    renderer.set_observation(renderer.render_depth(body.skin_matrices(base[None]))[0])
-    base_skin = body.skin_matrices(base[None])[0]
-
-    def pool(dofs: list[int]) -> np.ndarray:
-        states = np.repeat(base[None], 1024, axis=0)
-        states[:, dofs] += rng.normal(0.0, 0.3, (1024, len(dofs)))
-        return body.skin_matrices(states).astype(np.float32)
-
-    arm_parts = descendants(DOFS[dof_index("l_shoulder.rx")].part)
-    forearm_parts = descendants(DOFS[dof_index("l_elbow.flex")].part)
-
-    def dofs_of(parts: frozenset[int]) -> list[int]:
-        return [d for d, dof in enumerate(DOFS) if dof.part in parts]
-
-    whole = pool(list(range(6, len(DOFS))))
-    cases = [
-        ("naive, whole body", 1, renderer.errors_naive, whole),
-        (f"batch {batch}, whole body", batch, renderer.errors, whole),
-        (f"batch {batch}, only the arm drawn", batch,
-         lambda m: renderer.errors_moving(m, base_skin, arm_parts), pool(dofs_of(arm_parts))),
-        (f"batch {batch}, only the forearm drawn", batch,
-         lambda m: renderer.errors_moving(m, base_skin, forearm_parts), pool(dofs_of(forearm_parts))),
-    ]
-    for _, n, score, p in cases:
-        score(p[:n])  # warm up
-    rounds = max(1, round(seconds / WINDOW_S))
-    rates = np.array([[_window(score, p, n, r * n) for _, n, score, p in cases] for r in range(rounds)])
-    renderer.close()
-    best = rates.max(axis=0)
+    """Hypotheses/s of each renderer variant at 176 x 144 against the naive baseline."""
+    bench = _Bench(_camera(176, 144))
+    whole = bench.pool(frozenset(range(bench.body.n_parts)))
+    names = ["naive (one at a time, whole body, whole image)"]
+    cases = [(bench.renderers[False].errors_naive, whole, 1)]
+    for move, parts in _moves().items():
+        pool = whole if parts is None else bench.pool(parts)
+        drawn = "whole body" if parts is None else f"only the {move} drawn"
+        for crop in (False, True):
+            names.append(f"batch {batch}, {drawn}, " + ("cropped tiles" if crop else "whole image"))
+            cases.append((bench.scorer(parts, crop), pool, batch))
+    best = _take_turns(cases, seconds)
+    bench.close()
     return [{"variant": name, "batch": n, "hypotheses_per_s": round(float(b), 1),
              "speedup_vs_naive": round(float(b / best[0]), 2)}
-            for (name, n, _, _), b in zip(cases, best, strict=True)]
+            for name, (_, _, n), b in zip(names, cases, best, strict=True)]
+
+
+def scaling(seconds: float = 2.0, batch: int = 48) -> list[dict]:
+    """Hypotheses/s (cropped tiles) of whole-body and forearm moves against image size (the
+    default mesh) and against the tracking mesh's triangle count (at 176 x 144)."""
+    rows = []
+    settings = [(size, None) for size in SIZES] + [((176, 144), f) for f in TRIANGLES]
+    for (width, height), faces in settings:
+        bench = _Bench(_camera(width, height), faces)
+        moves = {k: v for k, v in _moves().items() if k != "arm"}
+        cases = [(bench.scorer(parts, True),
+                  bench.pool(frozenset(range(bench.body.n_parts))) if parts is None else bench.pool(parts),
+                  batch) for parts in moves.values()]
+        rates = _take_turns(cases, seconds)
+        row = {"width": width, "height": height, "triangles": len(bench.body.tracking_mesh.faces),
+               **{f"{move}_hypotheses_per_s": round(float(r), 1)
+                  for move, r in zip(moves, rates, strict=True)}}
+        bench.close()
+        rows.append(row)
+        print(f"  {width}x{height} {row['triangles']:6d} triangles: "
+              f"whole body {row['whole body_hypotheses_per_s']:7.0f} hyp/s, "
+              f"forearm {row['forearm_hypotheses_per_s']:7.0f} hyp/s", flush=True)
+    return rows
 
 
 def _first(rec: Recording, frames: int) -> Recording:
@@ -134,9 +199,11 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
     render = renderer_rates(seconds)
     for r in render:
         print(f"  {r['variant']:<36} {r['hypotheses_per_s']:8.0f} hyp/s  {r['speedup_vs_naive']:5.2f}x naive")
+    print("scaling with image size and triangle count (cropped tiles, batch 48):")
+    scale = scaling(seconds / 2)
     print(f"tracker configurations, first {frames} frames of each recording:")
     rows = tracker_rates(recs, params)
-    report = {"renderer": render, "tracker": rows, "frames_per_recording": frames,
+    report = {"renderer": render, "scaling": scale, "tracker": rows, "frames_per_recording": frames,
               "params": params.to_dict()}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "speed.json").write_text(json.dumps(report, indent=1))
@@ -149,6 +216,11 @@ def markdown(report: dict) -> str:
     lines = ["| renderer variant (176 x 144) | hypotheses/s | vs naive |", "| --- | ---: | ---: |"]
     lines += [f"| {r['variant']} | {r['hypotheses_per_s']:.0f} | {r['speedup_vs_naive']:.2f}x |"
               for r in report["renderer"]]
+    lines += ["", "| image | triangles | whole body hypotheses/s | forearm hypotheses/s |",
+              "| --- | ---: | ---: | ---: |"]
+    lines += [f"| {r['width']} x {r['height']} | {r['triangles']} | "
+              f"{r['whole body_hypotheses_per_s']:.0f} | {r['forearm_hypotheses_per_s']:.0f} |"
+              for r in report.get("scaling", [])]
     lines += ["", "| tracker configuration | frames/s | CPU s/frame | search ms | evidence ms | "
               "hypotheses/frame | P@10cm | mean mm |",
               "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]

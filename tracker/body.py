@@ -316,8 +316,9 @@ def bone_ends(skeleton: Skeleton) -> np.ndarray:
 class BodyModel:
     """One person's body: skeleton, joint limits, skinned meshes; poses batches of states."""
 
-    def __init__(self, shape: BodyShape | None = None) -> None:
+    def __init__(self, shape: BodyShape | None = None, tracking_faces: int | None = None) -> None:
         self.shape = shape or BodyShape()
+        self.tracking_faces = tracking_faces
         self.skeleton = build_skeleton(self.shape)
         origins = self.skeleton.joint_origins
         parents = np.array(PARENTS)
@@ -330,10 +331,10 @@ class BodyModel:
 
     @cached_property
     def tracking_mesh(self) -> SkinnedMesh:
-        """The coarse mesh the likelihood renders (at most ~3,000 triangles)."""
+        """The coarse mesh the likelihood renders (~3,000 triangles, or `tracking_faces`)."""
         from tracker.mesh import build_mesh
 
-        return build_mesh(self.shape, "tracking")
+        return build_mesh(self.shape, "tracking", self.tracking_faces)
 
     @cached_property
     def display_mesh(self) -> SkinnedMesh:

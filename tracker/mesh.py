@@ -177,7 +177,7 @@ def _surface(caps: list[Capsule], voxel: float) -> tuple[np.ndarray, np.ndarray]
 
 
 @lru_cache(maxsize=8)
-def _cached_mesh(shape_json: str, resolution: str) -> SkinnedMesh:
+def _cached_mesh(shape_json: str, resolution: str, target: int) -> SkinnedMesh:
     import fast_simplification
     import trimesh
 
@@ -185,7 +185,6 @@ def _cached_mesh(shape_json: str, resolution: str) -> SkinnedMesh:
     skeleton = build_skeleton(shape)
     caps = body_capsules(shape, skeleton)
     verts, faces = _surface(caps, RESOLUTIONS[resolution] * shape.height / 1.75)
-    target = TARGET_FACES[resolution]
     if len(faces) > target:
         verts, faces = fast_simplification.simplify(
             verts.astype(np.float32), faces.astype(np.int32), target_reduction=1 - target / len(faces)
@@ -204,11 +203,14 @@ def _cached_mesh(shape_json: str, resolution: str) -> SkinnedMesh:
     )
 
 
-def build_mesh(shape: BodyShape, resolution: str = "tracking") -> SkinnedMesh:
-    """The skinned body surface at "tracking" (<= ~3,000 triangles) or "display" resolution.
+def build_mesh(shape: BodyShape, resolution: str = "tracking", faces: int | None = None) -> SkinnedMesh:
+    """The skinned body surface at "tracking" (<= ~3,000 triangles) or "display" resolution,
+    or simplified to about `faces` triangles.
 
     Cached per measurements, since generating one takes a second or more.
     """
     if resolution not in RESOLUTIONS:
         raise ValueError(f"mesh resolution must be one of {sorted(RESOLUTIONS)}, got {resolution!r}")
-    return _cached_mesh(shape.to_json(), resolution)
+    if faces is not None and faces < 100:
+        raise ValueError(f"a body mesh needs at least 100 triangles, got {faces}")
+    return _cached_mesh(shape.to_json(), resolution, TARGET_FACES[resolution] if faces is None else faces)

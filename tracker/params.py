@@ -36,6 +36,7 @@ class LikelihoodParams:
                            "touch it, and unmeasured pixels at the subject's edge cost nothing")
     contact_m: float = param(0.05, 0.005, 0.3, "m", "how near a surface counts as touching it")
     edge_px: int = param(3, 0, 10, "px", "unmeasured pixels this near the subject may hold body")
+    mesh_faces: int = param(3000, 500, 12000, "", "triangles of the body mesh rendered per hypothesis")
     crop: bool = param(True, help="score per hypothesis only the pixels a batch can change, "
                        "the rest of the image once (same scores, faster)")
 

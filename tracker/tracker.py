@@ -82,7 +82,7 @@ class Tracker:
 
     def __init__(self, params: TrackerParams | None = None, shape: BodyShape | None = None) -> None:
         self.params = params or TrackerParams()
-        self.model = BodyModel(shape)
+        self.model = BodyModel(shape, self.params.likelihood.mesh_faces)
         self._fit_shape = shape is None and self.params.init.fit_body
         self.likelihood: DepthLikelihood | None = None
         self.state: np.ndarray | None = None
@@ -112,6 +112,8 @@ class Tracker:
         ):
             self.likelihood.close()
             self.likelihood = None
+        if old.likelihood.mesh_faces != params.likelihood.mesh_faces:
+            self.model = BodyModel(self.model.shape, params.likelihood.mesh_faces)
 
     def reset(self) -> None:
         """Forget the pose: the next frame with a person starts afresh (the body is kept)."""
@@ -349,7 +351,7 @@ class Tracker:
         return best
 
     def _set_shape(self, shape: BodyShape, lik: DepthLikelihood) -> None:
-        self.model = BodyModel(shape)
+        self.model = BodyModel(shape, self.params.likelihood.mesh_faces)
         lik.set_mesh(self.model.tracking_mesh)
 
     def _empty(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> FrameResult:
