@@ -368,7 +368,7 @@ class BodyModel:
         """
         states = np.asarray(states, dtype=np.float64)
         n = states.shape[0]
-        factors = rotvec_to_matrix((states @ _FACTOR_MAP).reshape(n, -1, 3))
+        factors = rotvec_to_matrix((states @ _FACTOR_MAP).reshape(n, _FACTOR_MAP.shape[1] // 3, 3))
         rot = np.broadcast_to(np.eye(3), (n, self.n_parts, 3, 3)).copy()
         rot[:, 0] = BODY_TO_CAMERA
         for parts, index in _FACTOR_SLOTS:
