@@ -360,10 +360,6 @@ def test_cropped_tiles_score_like_whole_images(window: int) -> None:
         np.testing.assert_allclose(cropped.errors(skin), want, rtol=1e-4, atol=0.11, err_msg=name)
         np.testing.assert_allclose(cropped.errors_moving(skin, base_skin, parts), want,
                                    rtol=2e-3, atol=0.11, err_msg=name)
-        # Given the base's own sum, the rest of the image comes from it instead of a pass.
-        base_error = float(whole.errors(base_skin[None])[0])
-        np.testing.assert_allclose(cropped.errors_moving(skin, base_skin, parts, base_error), want,
-                                   rtol=2e-3, atol=0.22, err_msg=name)
     region = cropped.region(model.skin_matrices(model.standing_state((0.0, 0.0, 3.0))[None]))
     assert 0 < region.w * region.h < 0.5 * CAMERA.width * CAMERA.height  # a real crop
     cropped.close()

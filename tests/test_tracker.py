@@ -199,3 +199,26 @@ def test_tracking_mesh_size_is_a_parameter_that_can_change_live() -> None:
     assert abs(len(tracker.model.tracking_mesh.faces) - 1500) <= 10
     assert tracker.model.shape == shape
     tracker.close()
+
+
+def test_search_scores_are_the_objective_of_the_states_they_name(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The scores the fast paths give (moving parts only, cropped tiles) must not drift from the
+    full objective over a climb: at most one pixel at an exact triangle edge (5 nats) apart."""
+    import tracker.search as search
+    import tracker.tracker as tracker_module
+
+    gaps = []
+
+    def checked_climb(objective, start, **kw):
+        result = search.hill_climb(objective, start, **kw)
+        gaps.append(result.score - float(objective(result.state[None])[0]))
+        return result
+
+    monkeypatch.setattr(tracker_module, "hill_climb", checked_climb)
+    rec = load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz")
+    tracker = tracker_module.Tracker(TrackerParams())
+    for i in range(2):  # the automatic start (several climbs) and one tracked frame
+        tracker.step(rec.frame(i))
+    tracker.close()
+    assert len(gaps) >= 3
+    assert max(abs(g) for g in gaps) < 5.5

@@ -61,7 +61,6 @@ class _Bench:
             r.set_observation(r.render_depth(self.body.skin_matrices(observed[None]))[0])
             self.renderers[crop] = r
         self.base_skin = self.body.skin_matrices(self.base[None])[0]
-        self.base_error = float(self.renderers[False].errors(self.base_skin[None])[0])
 
     def pool(self, parts: frozenset[int]) -> np.ndarray:
         """1,024 poses moving only these parts' degrees of freedom."""
@@ -71,13 +70,11 @@ class _Bench:
         return self.body.skin_matrices(states).astype(np.float32)
 
     def scorer(self, parts: frozenset[int] | None, crop: bool) -> Callable[[np.ndarray], np.ndarray]:
-        """errors of the whole body (parts None) or of moves of these parts only; cropped
-        scoring is given the base's error, as the search gives it."""
+        """errors of the whole body (parts None) or of moves of these parts only."""
         r = self.renderers[crop]
         if parts is None:
             return r.errors
-        base_error = self.base_error if crop else None
-        return lambda m: r.errors_moving(m, self.base_skin, parts, base_error)
+        return lambda m: r.errors_moving(m, self.base_skin, parts)
 
     def close(self) -> None:
         for r in self.renderers.values():

@@ -51,22 +51,18 @@ class DepthLikelihood:
         self.renderer.set_observation(z, hide)
 
     def errors(self, skin_matrices: np.ndarray, base: np.ndarray | None = None,
-               moving: frozenset[int] | None = None, base_error: float | None = None) -> np.ndarray:
+               moving: frozenset[int] | None = None) -> np.ndarray:
         """Summed per-pixel errors (metres) of N poses; poses that differ from the `base` skin
-        matrices only in the `moving` parts can say so, and the renderer draws the rest once
-        (given the base's own `base_error`, it scores only what the moving parts can reach)."""
+        matrices only in the `moving` parts can say so, and the renderer draws the rest once."""
         self.evaluated += len(skin_matrices)
         if base is not None and moving is not None:
-            return self.renderer.errors_moving(skin_matrices, base, moving, base_error)
+            return self.renderer.errors_moving(skin_matrices, base, moving)
         return self.renderer.errors(skin_matrices)
 
     def log_likelihood(self, skin_matrices: np.ndarray, base: np.ndarray | None = None,
-                       moving: frozenset[int] | None = None,
-                       base_log_likelihood: float | None = None) -> np.ndarray:
+                       moving: frozenset[int] | None = None) -> np.ndarray:
         """log P(z | X) up to a constant for N poses -> (N,) (see `errors`)."""
-        scale = self.params.scale_m
-        base_error = None if base_log_likelihood is None else -base_log_likelihood * scale
-        return -self.errors(skin_matrices, base, moving, base_error) / scale
+        return -self.errors(skin_matrices, base, moving) / self.params.scale_m
 
     def mean_pixel_error(self, error_sum: float) -> float:
         """Error per measured subject pixel: a scale-free sign of how well a pose fits."""

@@ -152,12 +152,10 @@ class DepthRenderer(ABC):
         """(N, B, 4, 4) skinning matrices -> (N,) float64 error sums (metres, see ErrorModel)."""
 
     def errors_moving(
-        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int],
-        base_error: float | None = None,
+        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
     ) -> np.ndarray:
         """`errors` of hypotheses that differ from the (B, 4, 4) `base` only in the matrices of
-        the bones in `moving`; the same numbers, cheaper where a renderer can draw the rest once
-        (and cheaper still given `base_error`, the base's own error sum, if known)."""
+        the bones in `moving`; the same numbers, cheaper where a renderer can draw the rest once."""
         return self.errors(skin_matrices)
 
     @abstractmethod

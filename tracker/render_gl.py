@@ -495,15 +495,16 @@ class GLDepthRenderer(DepthRenderer):
             return self._score_batches(m, self._vao, region) + self._unexplained_outside(region)
 
     def errors_moving(
-        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int],
-        base_error: float | None = None,
+        self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
     ) -> np.ndarray:
         """The faces no hypothesis moves are drawn once, in `base`; per hypothesis only the
         moving ones, and the error pass takes the nearer of the two depths.
 
-        The error outside the batch's region is the same for every hypothesis: with the base's
-        own error sum known it is that less the base's inside the region (one more tile),
-        else one pass over the still image sums it.
+        The error outside the batch's region is the same for every hypothesis: one pass over
+        the still image sums it. (Deriving it from the base pose's own earlier score instead
+        would save that pass, but the base's pixels on an exact triangle edge can fall either
+        way at another tile offset, and the search would then carry that pixel from step to
+        step: tens of nats over one climb.)
         """
         m = self._checked(skin_matrices, need_observation=True)
         with self.ctx:
@@ -515,16 +516,9 @@ class GLDepthRenderer(DepthRenderer):
             moving_vao, still_vao = split
             b = self._checked(base[None], need_observation=False)
             self._draw_still(b, still_vao, frozenset(moving))
-            if base_error is not None:
-                m = np.concatenate([m, b])
             region = self.region(m, frozenset(moving))
-            if region == Region.whole(self.camera):
-                out = self._score_batches(m, moving_vao, region)
-                return out[:-1] if base_error is not None else out
-            if base_error is not None:
-                inside = self._score_batches(m, moving_vao, region)
-                return inside[:-1] + (base_error - inside[-1])
-            return self._score_batches(m, moving_vao, region) + self._still_outside(region)
+            out = self._score_batches(m, moving_vao, region)
+            return out if region == Region.whole(self.camera) else out + self._still_outside(region)
 
     def _unexplained_outside(self, region: Region) -> float:
         """Error outside `region` with nothing drawn there: the truncation per subject pixel."""

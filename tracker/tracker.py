@@ -266,20 +266,15 @@ class Tracker:
         own steps (one limb)."""
         s = self.params.search
         model = self.model
-        known: dict[bytes, float] = {}  # log-likelihood of each state scored (the search's bases)
-
-        def finish(states: np.ndarray, score: np.ndarray) -> np.ndarray:
-            known.update(zip((x.tobytes() for x in states), score.tolist(), strict=True))
-            return score + prior_fn(states) if prior_fn is not None else score
 
         def objective(states: np.ndarray) -> np.ndarray:
-            return finish(states, lik.log_likelihood(model.skin_matrices(states)))
+            score = lik.log_likelihood(model.skin_matrices(states))
+            return score + prior_fn(states) if prior_fn is not None else score
 
         def moving_objective(states: np.ndarray, base: np.ndarray, parts: frozenset[int]) -> np.ndarray:
             skin = model.skin_matrices(states)
-            score = lik.log_likelihood(skin, base=model.skin_matrices(base[None])[0], moving=parts,
-                                       base_log_likelihood=known.get(base.tobytes()))
-            return finish(states, score)
+            score = lik.log_likelihood(skin, base=model.skin_matrices(base[None])[0], moving=parts)
+            return score + prior_fn(states) if prior_fn is not None else score
 
         return hill_climb(
             objective,
