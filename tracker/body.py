@@ -226,11 +226,6 @@ def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * k + b * (k @ k)
 
 
-def axis_angle_matrix(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rotations by `angle` (shape S) about one unit axis -> S x 3 x 3."""
-    return rotvec_to_matrix(np.asarray(angle)[..., None] * np.asarray(axis, dtype=np.float64))
-
-
 def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
     """Inverse of rotvec_to_matrix (angles in [0, pi])."""
     from scipy.spatial.transform import Rotation

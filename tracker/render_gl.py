@@ -371,6 +371,7 @@ class GLDepthRenderer(DepthRenderer):
         self._attributes: list[tuple[moderngl.Buffer, str, str]] = []
         self._splits: dict[frozenset[int], tuple[moderngl.VertexArray, moderngl.VertexArray] | None] = {}
         self._boxes: dict[frozenset[int] | None, tuple[np.ndarray, np.ndarray]] = {}
+        self._still_bone_sets: dict[frozenset[int], np.ndarray] = {}
         self._subject_counts = np.zeros((camera.height + 1, camera.width + 1), np.int64)
 
     def _make_depth_program(self) -> moderngl.Program:
@@ -406,6 +407,7 @@ class GLDepthRenderer(DepthRenderer):
             self._vao = self._faces_vao(mesh.faces)
             self._splits = {}
             self._boxes = {}
+            self._still_bone_sets = {}
             self._clear_still()
 
     def _faces_vao(self, faces: np.ndarray) -> moderngl.VertexArray:
@@ -433,6 +435,12 @@ class GLDepthRenderer(DepthRenderer):
                 self._splits[moving] = (self._faces_vao(faces[face_moves]),
                                         self._faces_vao(faces[~face_moves]))
         return self._splits[moving]
+
+    def _still_bones(self, moving: frozenset[int]) -> np.ndarray:
+        """Indices of the bones outside `moving` (cached per set: asked once per batch)."""
+        if moving not in self._still_bone_sets:
+            self._still_bone_sets[moving] = np.array([b for b in range(self._n_bones) if b not in moving])
+        return self._still_bone_sets[moving]
 
     def _bone_boxes(self, moving: frozenset[int] | None) -> tuple[np.ndarray, np.ndarray]:
         """(bones K, K x 8 x 4 corners): for each bone with weight on a vertex of the drawn
@@ -490,9 +498,7 @@ class GLDepthRenderer(DepthRenderer):
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=True)
         with self.ctx:
-            self._clear_still()
-            region = self.region(m)
-            return self._score_batches(m, self._vao, region) + self._unexplained_outside(region)
+            return self._whole_body_errors(m)
 
     def errors_moving(
         self, skin_matrices: np.ndarray, base: np.ndarray, moving: frozenset[int]
@@ -507,18 +513,22 @@ class GLDepthRenderer(DepthRenderer):
         step: tens of nats over one climb.)
         """
         m = self._checked(skin_matrices, need_observation=True)
+        moving = frozenset(moving)
         with self.ctx:
-            split = self._split(frozenset(moving))
+            split = self._split(moving)
             if split is None:
-                self._clear_still()
-                region = self.region(m)
-                return self._score_batches(m, self._vao, region) + self._unexplained_outside(region)
+                return self._whole_body_errors(m)
             moving_vao, still_vao = split
-            b = self._checked(base[None], need_observation=False)
-            self._draw_still(b, still_vao, frozenset(moving))
-            region = self.region(m, frozenset(moving))
+            self._draw_still(self._checked(base[None], need_observation=False), still_vao, moving)
+            region = self.region(m, moving)
             out = self._score_batches(m, moving_vao, region)
             return out if region == Region.whole(self.camera) else out + self._still_outside(region)
+
+    def _whole_body_errors(self, m: np.ndarray) -> np.ndarray:
+        """Every face drawn per hypothesis: nothing still, and only subject pixels outside."""
+        self._clear_still()
+        region = self.region(m)
+        return self._score_batches(m, self._vao, region) + self._unexplained_outside(region)
 
     def _unexplained_outside(self, region: Region) -> float:
         """Error outside `region` with nothing drawn there: the truncation per subject pixel."""
@@ -570,8 +580,7 @@ class GLDepthRenderer(DepthRenderer):
         """Depth-render the still faces in the base pose into the W x H still target, unless
         it holds them already: they depend only on the bones outside `moving` (a search step's
         fine grid after its coarse one, with the base changed only in the step's parts)."""
-        still_bones = [b for b in range(self._n_bones) if b not in moving]
-        key = (moving, base[0, still_bones].tobytes())
+        key = (moving, base[0, self._still_bones(moving)].tobytes())
         if key == self._still_key:
             return
         cam = self.camera
