@@ -79,6 +79,7 @@ def soak(debugger: Debugger, frames: int, clients: list[ViewerClient], warmup: i
     show(warmup)
     started = time.perf_counter()
     sample()
+    received_at_warmup = [c.messages for c in clients]
     step = max(1, (frames - warmup) // checkpoints)
     while shown < frames:
         show(min(step, frames - shown))
@@ -86,6 +87,9 @@ def soak(debugger: Debugger, frames: int, clients: list[ViewerClient], warmup: i
         print(f"{shown:>8} frames  rss {samples[-1]['rss_mb']:7.1f} MB  "
               f"buffered {samples[-1]['buffered_messages']:5d}", flush=True)  # fmt: skip
     seconds = samples[-1]["seconds"]
+    for client in clients:  # what the server still holds for them, up to the last frame shown
+        while client.read(1.0):
+            pass
     return {
         "frames": shown,
         "warmup_frames": warmup,
@@ -98,6 +102,10 @@ def soak(debugger: Debugger, frames: int, clients: list[ViewerClient], warmup: i
         "buffered_messages_start": samples[0]["buffered_messages"],
         "buffered_messages_end": samples[-1]["buffered_messages"],
         "client_messages": [c.messages for c in clients],
+        # Viser sends only the newest update of a scene node or control, so on a busy machine a
+        # client is sent fewer messages than were drawn; these are those after the warm-up.
+        "client_messages_after_warmup": [c.messages - n
+                                         for c, n in zip(clients, received_at_warmup, strict=True)],
         "draw_errors": errors,
         "samples": samples,
     }

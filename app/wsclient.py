@@ -27,12 +27,18 @@ def decode_payload(payload: bytes) -> list[dict]:
 class ViewerClient:
     """One connection to a viser server on `host:port`, speaking its version's subprotocol."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1", timeout: float = 10.0) -> None:
+    def __init__(self, port: int, host: str = "127.0.0.1", timeout: float = 10.0,
+                 max_queue: int | None = None) -> None:  # fmt: skip
         self.messages = 0
         self.bytes = 0
         self.types: set[str] = set()
+        self.closed: str | None = None  # why the server closed the connection, once it has
+        # The receive queue is unbounded by default: with a bound (websockets' default is 16
+        # payloads) the background thread stops reading when the queue is full, stops answering
+        # the server's pings, and the server drops a client that reads in bursts, as the soak's
+        # does, after its 20 s ping timeout. A bound makes a tab that has stopped reading.
         self._ws = connect(f"ws://{host}:{port}", subprotocols=[f"viser-v{viser.__version__}"],
-                           open_timeout=timeout, max_size=None)  # fmt: skip
+                           open_timeout=timeout, max_size=None, max_queue=max_queue)  # fmt: skip
 
     def send_camera(self, width: int = 1280, height: int = 800) -> None:
         """Report a viewer camera, as a browser does once its canvas is up: viser counts a client
@@ -48,7 +54,10 @@ class ViewerClient:
         0 when nothing came in time or the server closed the connection."""
         try:
             payload = self._ws.recv(timeout=timeout)
-        except (TimeoutError, ConnectionClosed):
+        except TimeoutError:
+            return 0
+        except ConnectionClosed as exc:
+            self.closed = str(exc)
             return 0
         messages = decode_payload(payload)
         self.messages += len(messages)
