@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracker.body import DOFS, LOWER, PARENTS, PART_NAMES, UPPER, descendants
+from tracker.limb_poses import LIMB_LIBRARY, try_limb_poses
 
 Objective = Callable[[np.ndarray], np.ndarray]  # N x D states -> N scores (higher is better)
 # The same scores for N states that differ from a base state only in the parts named: lets a
@@ -108,7 +109,7 @@ def hill_climb(
     """Maximise `objective` from `start` by coordinate-wise grid search, inside joint limits.
 
     Each pass after the first narrows the grids by `pass_shrink`, so later passes refine.
-    With `limb_poses`, canonical whole-limb poses are tried first (see try_limb_poses). Given a
+    With `limb_poses`, canonical whole-limb poses are tried first (see tracker.limb_poses). Given a
     `moving_objective`, each step's batch is scored with it (the same numbers, cheaper).
     """
     steps = search_steps() if steps is None else steps
@@ -164,54 +165,3 @@ def hill_climb(
             break
     result.state, result.score = best, best_score
     return result
-
-
-def _limb_library() -> list[tuple[list[int], np.ndarray]]:
-    """Canonical poses of each arm and leg: (degrees of freedom, K x len(dofs) values).
-
-    Local moves cannot lift an arm out of the torso it has sunk into or swing it up to where a
-    fast reach has taken it; trying a few whole-limb poses each frame can.
-    """
-    index = {d.name: i for i, d in enumerate(DOFS)}
-    library = []
-    for side, sign in (("l", 1.0), ("r", -1.0)):
-        dofs = [index[f"{side}_shoulder.rx"], index[f"{side}_shoulder.rz"], index[f"{side}_elbow.flex"]]
-        poses = [(rx, sign * rz, elbow) for rz in (-0.6, 0.3, 1.2, 2.1) for rx in (0.0, -1.1, -2.0)
-                 for elbow in (0.1, 1.5)]
-        library.append((dofs, np.array(poses)))
-        dofs = [index[f"{side}_hip.rx"], index[f"{side}_hip.rz"], index[f"{side}_knee.flex"]]
-        poses = [(rx, sign * rz, knee) for rx in (0.4, 0.0, -0.7, -1.4) for rz in (0.0, 0.4)
-                 for knee in (0.1, 1.3)]
-        library.append((dofs, np.array(poses)))
-    return library
-
-
-LIMB_LIBRARY = _limb_library()
-
-
-def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tuple[np.ndarray, float]:
-    """Swap in canonical limb poses (all limbs' in one batch), keep each limb's best if it
-    beats the current pose, and check the combination."""
-    cands, owner = [], []
-    for k, (dofs, poses) in enumerate(LIMB_LIBRARY):
-        c = np.repeat(state[None], len(poses), axis=0)
-        c[:, dofs] = poses
-        cands.append(np.clip(c, LOWER, UPPER))
-        owner += [k] * len(poses)
-    all_c = np.concatenate(cands)
-    s = objective(all_c)
-    owner_arr = np.array(owner)
-    combined, best, best_score, gains = state.copy(), state, score, 0
-    for k, (dofs, _) in enumerate(LIMB_LIBRARY):
-        rows = np.flatnonzero(owner_arr == k)
-        j = rows[int(np.argmax(s[rows]))]
-        if s[j] > score:
-            combined[dofs] = all_c[j, dofs]
-            gains += 1
-            if s[j] > best_score:
-                best, best_score = all_c[j], float(s[j])
-    if gains > 1:
-        c = float(objective(combined[None])[0])
-        if c > best_score:
-            best, best_score = combined, c
-    return best.copy(), best_score

@@ -16,13 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracker.association import Association, DetectionOutcome, associate
-from tracker.body import DOFS, JOINT_NAMES, N_DOF, BodyModel
+from tracker.body import DOFS, JOINT_NAMES, LOWER, N_DOF, UPPER, BodyModel, descendants
 from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
+from tracker.limb_poses import LIMB_LIBRARY
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
@@ -312,6 +313,7 @@ class Tracker:
             lik.set_mesh(self.model.tracking_mesh)
         again = self._climb(lik, best.state, passes=2)
         best = again if again.score > best.score else best
+        best = self._restart_limbs(lik, best, self.params.init.limb_restarts)
         if self._fit_shape:
             best = self._fit_body(lik, best)
             # Keep the fitted body only once a start explains the view; a failed start (a bad
@@ -319,6 +321,30 @@ class Tracker:
             _, residual = lik.residual(self.model.skin_matrices(best.state[None])[0])
             unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
             self._fit_shape = unexplained > self.params.init.lost_fraction
+        return best
+
+    def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int) -> SearchResult:
+        """Climb each limb again from its `keep` best canonical poses, the rest of the body held.
+
+        One climb from the whole body's best start leaves a limb where the first moves took it:
+        an arm raised overhead, or bent in front of the chest, is far from the standing starts,
+        and a canonical pose near it scores well only once the climb has fitted it.
+        """
+        model = self.model
+        for dofs, poses in LIMB_LIBRARY:
+            if keep == 0:
+                break
+            parts = descendants(DOFS[dofs[0]].part)
+            limb = [d for d, dof in enumerate(DOFS) if dof.part in parts]
+            cands = np.repeat(best.state[None], len(poses), axis=0)
+            cands[:, dofs] = poses
+            cands = np.clip(cands, LOWER, UPPER)
+            base = model.skin_matrices(best.state[None])[0]
+            scores = lik.log_likelihood(model.skin_matrices(cands), base=base, moving=parts)
+            for j in np.argsort(-scores)[:keep]:
+                r = self._climb(lik, cands[j], passes=2, steps=search_steps(limb), limb_poses=False)
+                if r.score > best.score:
+                    best = r
         return best
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:

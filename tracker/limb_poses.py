@@ -1,0 +1,113 @@
+"""Canonical whole-limb poses, tried before each climb.
+
+Local moves cannot lift an arm out of the torso it has sunk into, swing it up to where a fast
+reach has taken it, or turn a bent forearm from pointing in to pointing out; trying a few
+whole-limb poses each frame can. An arm's poses are chosen to cover where it can be: from a
+grid over every degree of freedom of the shoulder and elbow inside the joint limits,
+farthest-point sampling on the elbow's and wrist's positions relative to the shoulder,
+starting from the arm hanging down. So every reachable arm lies within a known distance of one
+canonical pose, and whatever the arm's current twist, the pose tried sets all of it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from tracker.body import DOF_NAMES, JOINT_NAMES, LOWER, UPPER, BodyModel
+
+Objective = Callable[[np.ndarray], np.ndarray]
+
+ARM_POSES = 32  # per arm: within 0.35 m (elbow and wrist together) of every reachable arm
+
+
+def _arm(side: str) -> tuple[list[int], list[int], list[int]]:
+    """(degrees of freedom, grid points per degree of freedom, joints: shoulder, elbow, wrist)."""
+    name = "left" if side == "l" else "right"
+    dofs = [f"{side}_shoulder.rx", f"{side}_shoulder.ry", f"{side}_shoulder.rz",
+            f"{side}_elbow.flex", f"{side}_elbow.twist"]  # fmt: skip
+    return ([DOF_NAMES.index(d) for d in dofs], [9, 7, 9, 4, 3],
+            [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("shoulder", "elbow", "wrist")])  # fmt: skip
+
+
+def _legs(side: str, sign: float) -> tuple[list[int], np.ndarray]:
+    """Leg poses by hand: thigh back, down, forward, raised; out or not; knee straight or bent.
+    (Spread poses would mostly be splits at the limits, which no one tracked here does.)"""
+    dofs = [DOF_NAMES.index(f"{side}_{d}") for d in ("hip.rx", "hip.rz", "knee.flex")]
+    poses = [(rx, sign * rz, knee) for rx in (0.4, 0.0, -0.7, -1.4) for rz in (0.0, 0.4)
+             for knee in (0.1, 1.3)]  # fmt: skip
+    return dofs, np.array(poses)
+
+
+def spread_poses(dofs: list[int], points: list[int], joints: list[int], count: int,
+                 model: BodyModel | None = None) -> np.ndarray:  # fmt: skip
+    """`count` x len(dofs) values of `dofs` spread over where the middle and end joints can be.
+
+    Shoulder and hip rotation vectors longer than pi are left out: they repeat shorter ones
+    turned the other way, in contorted corners of the limits.
+    """
+    model = model or BodyModel()
+    grids = [np.linspace(LOWER[d], UPPER[d], n) for d, n in zip(dofs, points, strict=True)]
+    values = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, len(dofs))
+    values = values[np.linalg.norm(values[:, :3], axis=1) <= np.pi]
+    # Least turned first, so that of poses placing the joints alike (a straight arm at any
+    # twist) the sampling keeps the plainest.
+    values = values[np.argsort(np.abs(values).sum(axis=1), kind="stable")]
+    rest = model.standing_state()
+    states = np.repeat(rest[None], len(values), axis=0)
+    states[:, dofs] = values
+    at = model.joints(states)
+    root, middle, end = (at[:, j] for j in joints)
+    features = np.hstack([middle - root, end - root])
+    standing = model.joints(rest[None])[0]
+    hanging = (standing[joints[1:]] - standing[joints[0]]).ravel()
+    chosen = [int(np.argmin(np.linalg.norm(features - hanging, axis=1)))]
+    distance = np.linalg.norm(features - features[chosen[0]], axis=1)
+    while len(chosen) < count:
+        chosen.append(int(np.argmax(distance)))
+        distance = np.minimum(distance, np.linalg.norm(features - features[chosen[-1]], axis=1))
+    return values[chosen]
+
+
+def _library() -> list[tuple[list[int], np.ndarray]]:
+    """(degrees of freedom, K x len(dofs) values) for each arm and leg."""
+    model = BodyModel()
+    library = []
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        dofs, points, joints = _arm(side)
+        library.append((dofs, spread_poses(dofs, points, joints, ARM_POSES, model)))
+        library.append(_legs(side, sign))
+    return library
+
+
+LIMB_LIBRARY = _library()
+
+
+def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tuple[np.ndarray, float]:
+    """Swap in canonical limb poses (all limbs' in one batch), keep each limb's best if it
+    beats the current pose, and check the combination."""
+    cands, owner = [], []
+    for k, (dofs, poses) in enumerate(LIMB_LIBRARY):
+        c = np.repeat(state[None], len(poses), axis=0)
+        c[:, dofs] = poses
+        cands.append(np.clip(c, LOWER, UPPER))
+        owner += [k] * len(poses)
+    all_c = np.concatenate(cands)
+    s = objective(all_c)
+    owner_arr = np.array(owner)
+    combined, best, best_score, gains = state.copy(), state, score, 0
+    for k, (dofs, _) in enumerate(LIMB_LIBRARY):
+        rows = np.flatnonzero(owner_arr == k)
+        j = rows[int(np.argmax(s[rows]))]
+        if s[j] > score:
+            combined[dofs] = all_c[j, dofs]
+            gains += 1
+            if s[j] > best_score:
+                best, best_score = all_c[j], float(s[j])
+    if gains > 1:
+        c = float(objective(combined[None])[0])
+        if c > best_score:
+            best, best_score = combined, c
+    return best.copy(), best_score
+
