@@ -1,12 +1,19 @@
-"""Canonical whole-limb poses, tried before each climb.
+"""Canonical whole-limb poses: tried before each climb, and climbed from at a start.
 
-Local moves cannot lift an arm out of the torso it has sunk into, swing it up to where a fast
-reach has taken it, or turn a bent forearm from pointing in to pointing out; trying a few
-whole-limb poses each frame can. An arm's poses are chosen to cover where it can be: from a
-grid over every degree of freedom of the shoulder and elbow inside the joint limits,
-farthest-point sampling on the elbow's and wrist's positions relative to the shoulder,
-starting from the arm hanging down. So every reachable arm lies within a known distance of one
-canonical pose, and whatever the arm's current twist, the pose tried sets all of it.
+Local moves cannot lift an arm out of the torso it has sunk into or swing it up to where a
+fast reach has taken it; trying a few whole-limb poses each frame can. Those tried every frame
+(`LIMB_LIBRARY`) are plain ones set by hand: arm down, forward, sideways or up, straight or
+bent; thigh back, down, forward or raised, knee straight or bent.
+
+An automatic start knows nothing of the pose, so its climbs try a wider set (`START_LIBRARY`),
+and it climbs each limb again from that limb's best few of them. There an arm's poses are
+chosen to cover where it can be: from a grid over every degree of freedom of the shoulder and
+elbow inside the joint limits, farthest-point sampling on the elbow's and wrist's positions
+relative to the shoulder, starting from the arm hanging down, so every reachable arm lies
+within a known distance of one of them. They are not tried every frame: a thin limb a few
+pixels off costs twice (its own pixels on background, the subject's left unexplained), so an
+odd pose that hides the arm behind the body or points it at the camera can outscore one near
+the truth, and tracking with the wide set was worse on the walks.
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ import numpy as np
 from tracker.body import DOF_NAMES, JOINT_NAMES, LOWER, UPPER, BodyModel
 
 Objective = Callable[[np.ndarray], np.ndarray]
+# Per limb: (degrees of freedom, K x len(dofs) values).
+Library = list[tuple[list[int], np.ndarray]]
 
 ARM_POSES = 32  # per arm: within 0.35 m (elbow and wrist together) of every reachable arm
 
@@ -31,9 +40,14 @@ def _arm(side: str) -> tuple[list[int], list[int], list[int]]:
             [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("shoulder", "elbow", "wrist")])  # fmt: skip
 
 
-def _legs(side: str, sign: float) -> tuple[list[int], np.ndarray]:
-    """Leg poses by hand: thigh back, down, forward, raised; out or not; knee straight or bent.
-    (Spread poses would mostly be splits at the limits, which no one tracked here does.)"""
+def _plain_arm(side: str, sign: float) -> tuple[list[int], np.ndarray]:
+    dofs = [DOF_NAMES.index(f"{side}_{d}") for d in ("shoulder.rx", "shoulder.rz", "elbow.flex")]
+    poses = [(rx, sign * rz, elbow) for rz in (-0.6, 0.3, 1.2, 2.1) for rx in (0.0, -1.1, -2.0)
+             for elbow in (0.1, 1.5)]  # fmt: skip
+    return dofs, np.array(poses)
+
+
+def _plain_leg(side: str, sign: float) -> tuple[list[int], np.ndarray]:
     dofs = [DOF_NAMES.index(f"{side}_{d}") for d in ("hip.rx", "hip.rz", "knee.flex")]
     poses = [(rx, sign * rz, knee) for rx in (0.4, 0.0, -0.7, -1.4) for rz in (0.0, 0.4)
              for knee in (0.1, 1.3)]  # fmt: skip
@@ -70,25 +84,29 @@ def spread_poses(dofs: list[int], points: list[int], joints: list[int], count: i
     return values[chosen]
 
 
-def _library() -> list[tuple[list[int], np.ndarray]]:
-    """(degrees of freedom, K x len(dofs) values) for each arm and leg."""
+SIDES = (("l", 1.0), ("r", -1.0))
+LIMB_LIBRARY: Library = [limb for side, sign in SIDES
+                         for limb in (_plain_arm(side, sign), _plain_leg(side, sign))]  # fmt: skip
+
+
+def _start_library() -> Library:
     model = BodyModel()
     library = []
-    for side, sign in (("l", 1.0), ("r", -1.0)):
+    for side, sign in SIDES:
         dofs, points, joints = _arm(side)
-        library.append((dofs, spread_poses(dofs, points, joints, ARM_POSES, model)))
-        library.append(_legs(side, sign))
+        library += [(dofs, spread_poses(dofs, points, joints, ARM_POSES, model)), _plain_leg(side, sign)]
     return library
 
 
-LIMB_LIBRARY = _library()
+START_LIBRARY = _start_library()
 
 
-def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tuple[np.ndarray, float]:
+def try_limb_poses(objective: Objective, state: np.ndarray, score: float,
+                   library: Library = LIMB_LIBRARY) -> tuple[np.ndarray, float]:  # fmt: skip
     """Swap in canonical limb poses (all limbs' in one batch), keep each limb's best if it
     beats the current pose, and check the combination."""
     cands, owner = [], []
-    for k, (dofs, poses) in enumerate(LIMB_LIBRARY):
+    for k, (dofs, poses) in enumerate(library):
         c = np.repeat(state[None], len(poses), axis=0)
         c[:, dofs] = poses
         cands.append(np.clip(c, LOWER, UPPER))
@@ -97,7 +115,7 @@ def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tup
     s = objective(all_c)
     owner_arr = np.array(owner)
     combined, best, best_score, gains = state.copy(), state, score, 0
-    for k, (dofs, _) in enumerate(LIMB_LIBRARY):
+    for k, (dofs, _) in enumerate(library):
         rows = np.flatnonzero(owner_arr == k)
         j = rows[int(np.argmax(s[rows]))]
         if s[j] > score:

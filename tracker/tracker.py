@@ -23,7 +23,7 @@ from tracker.dynamics import log_prior, predict, wrap_yaw
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
-from tracker.limb_poses import LIMB_LIBRARY
+from tracker.limb_poses import LIMB_LIBRARY, START_LIBRARY, Library
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
@@ -261,7 +261,7 @@ class Tracker:
 
     def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None = None,
                passes: int | None = None, scale: float = 1.0, steps: list[list[Move]] | None = None,
-               limb_poses: bool | None = None) -> SearchResult:
+               limb_poses: bool | None = None, library: Library = LIMB_LIBRARY) -> SearchResult:
         """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
         number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
         own steps (one limb)."""
@@ -290,28 +290,30 @@ class Tracker:
             max_hypotheses=s.max_hypotheses * (4 if passes else 1),
             pass_shrink=s.pass_shrink,
             limb_poses=s.limb_poses if limb_poses is None else limb_poses,
+            library=library,
             steps=steps,
             moving_objective=moving_objective if self.params.draw_moving_only else None,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
         """Automatic start: from standing poses at a few headings and a crouch, each with the
-        body size its measured height implies, climb; climb the best again (whole-limb poses
-        tried with the trunk in place) and, the first time, fit overall scale and limb lengths."""
+        body size its measured height implies, climb (trying the start's wider set of limb
+        poses); climb the best again, then each limb from its best canonical poses, and, the
+        first time, fit overall scale and limb lengths."""
         best: SearchResult | None = None
         best_model = self.model
         for crouching, yaws in ((False, (-30.0, 0.0, 30.0)), (True, (0.0,))):
             if self._fit_shape:
                 self._set_shape(BodyShape.for_height(height_scale(pre, crouching) * BodyShape().height), lik)
             for start in root_candidates(pre, self.model, yaws, crouching):
-                r = self._climb(lik, start, passes=3, scale=1.5)
+                r = self._climb(lik, start, passes=3, scale=1.5, library=START_LIBRARY)
                 if best is None or r.score > best.score:
                     best, best_model = r, self.model
         assert best is not None
         if best_model is not self.model:
             self.model = best_model
             lik.set_mesh(self.model.tracking_mesh)
-        again = self._climb(lik, best.state, passes=2)
+        again = self._climb(lik, best.state, passes=2, library=START_LIBRARY)
         best = again if again.score > best.score else best
         best = self._restart_limbs(lik, best, self.params.init.limb_restarts)
         if self._fit_shape:
@@ -331,7 +333,7 @@ class Tracker:
         and a canonical pose near it scores well only once the climb has fitted it.
         """
         model = self.model
-        for dofs, poses in LIMB_LIBRARY:
+        for dofs, poses in START_LIBRARY:
             if keep == 0:
                 break
             parts = descendants(DOFS[dofs[0]].part)
