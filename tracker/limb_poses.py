@@ -5,15 +5,16 @@ fast reach has taken it; trying a few whole-limb poses each frame can. Those tri
 (`LIMB_LIBRARY`) are plain ones set by hand: arm down, forward, sideways or up, straight or
 bent; thigh back, down, forward or raised, knee straight or bent.
 
-An automatic start knows nothing of the pose, so its climbs try a wider set (`START_LIBRARY`),
-and it climbs each limb again from that limb's best few of them. There an arm's poses are
-chosen to cover where it can be: from a grid over every degree of freedom of the shoulder and
-elbow inside the joint limits, farthest-point sampling on the elbow's and wrist's positions
-relative to the shoulder, starting from the arm hanging down, so every reachable arm lies
-within a known distance of one of them. They are not tried every frame: a thin limb a few
-pixels off costs twice (its own pixels on background, the subject's left unexplained), so an
-odd pose that hides the arm behind the body or points it at the camera can outscore one near
-the truth, and tracking with the wide set was worse on the walks.
+An automatic start knows nothing of the pose, so after its climbs it climbs each limb again
+from every pose of a wider set (`RESTART_LIBRARY`) and keeps the best if it gains. There an
+arm's poses are chosen to cover where it can be: from a grid over every degree of freedom of
+the shoulder and elbow inside the joint limits, farthest-point sampling on the elbow's and
+wrist's positions relative to the shoulder, starting from the arm hanging down, so every
+reachable arm lies within a known distance of one of them. Tried every frame, or in the
+start's climbs in place of the plain ones, the wide set made the walks worse: a thin limb a
+few pixels off costs twice (its own pixels on background, the subject's left unexplained), so
+an odd pose that hides the arm behind the body or points it at the camera can outscore one
+near the truth, and a climb is committed to the first big gain it takes.
 """
 
 from __future__ import annotations
@@ -31,13 +32,17 @@ Library = list[tuple[list[int], np.ndarray]]
 ARM_POSES = 32  # per arm: within 0.35 m (elbow and wrist together) of every reachable arm
 
 
-def _arm(side: str) -> tuple[list[int], list[int], list[int]]:
-    """(degrees of freedom, grid points per degree of freedom, joints: shoulder, elbow, wrist)."""
+def arm_joints(side: str) -> list[int]:
+    """Indices of the shoulder, elbow and wrist joints of side "l" or "r"."""
     name = "left" if side == "l" else "right"
+    return [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("shoulder", "elbow", "wrist")]
+
+
+def _arm(side: str) -> tuple[list[int], list[int]]:
+    """(every degree of freedom of shoulder and elbow, grid points for each)."""
     dofs = [f"{side}_shoulder.rx", f"{side}_shoulder.ry", f"{side}_shoulder.rz",
             f"{side}_elbow.flex", f"{side}_elbow.twist"]  # fmt: skip
-    return ([DOF_NAMES.index(d) for d in dofs], [9, 7, 9, 4, 3],
-            [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("shoulder", "elbow", "wrist")])  # fmt: skip
+    return [DOF_NAMES.index(d) for d in dofs], [9, 7, 9, 4, 3]
 
 
 def _plain_arm(side: str, sign: float) -> tuple[list[int], np.ndarray]:
@@ -89,24 +94,24 @@ LIMB_LIBRARY: Library = [limb for side, sign in SIDES
                          for limb in (_plain_arm(side, sign), _plain_leg(side, sign))]  # fmt: skip
 
 
-def _start_library() -> Library:
+def _restart_library() -> Library:
     model = BodyModel()
     library = []
     for side, sign in SIDES:
-        dofs, points, joints = _arm(side)
-        library += [(dofs, spread_poses(dofs, points, joints, ARM_POSES, model)), _plain_leg(side, sign)]
+        dofs, points = _arm(side)
+        library += [(dofs, spread_poses(dofs, points, arm_joints(side), ARM_POSES, model)),
+                    _plain_leg(side, sign)]  # fmt: skip
     return library
 
 
-START_LIBRARY = _start_library()
+RESTART_LIBRARY = _restart_library()
 
 
-def try_limb_poses(objective: Objective, state: np.ndarray, score: float,
-                   library: Library = LIMB_LIBRARY) -> tuple[np.ndarray, float]:  # fmt: skip
+def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tuple[np.ndarray, float]:
     """Swap in canonical limb poses (all limbs' in one batch), keep each limb's best if it
     beats the current pose, and check the combination."""
     cands, owner = [], []
-    for k, (dofs, poses) in enumerate(library):
+    for k, (dofs, poses) in enumerate(LIMB_LIBRARY):
         c = np.repeat(state[None], len(poses), axis=0)
         c[:, dofs] = poses
         cands.append(np.clip(c, LOWER, UPPER))
@@ -115,7 +120,7 @@ def try_limb_poses(objective: Objective, state: np.ndarray, score: float,
     s = objective(all_c)
     owner_arr = np.array(owner)
     combined, best, best_score, gains = state.copy(), state, score, 0
-    for k, (dofs, _) in enumerate(library):
+    for k, (dofs, _) in enumerate(LIMB_LIBRARY):
         rows = np.flatnonzero(owner_arr == k)
         j = rows[int(np.argmax(s[rows]))]
         if s[j] > score:

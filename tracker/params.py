@@ -99,7 +99,7 @@ class InitParams:
 
     fit_frames: int = param(3, 1, 20, "frames", "frames used to fit the body size at the start")
     fit_body: bool = param(True, help="fit overall size and limb lengths at the start")
-    limb_restarts: int = param(4, 0, 32, "poses", "canonical poses per limb climbed again at a start")
+    limb_restarts: int = param(32, 0, 32, "poses", "canonical poses per limb climbed again at a start")
     lost_fraction: float = param(0.4, 0.05, 1.0, "", "share of pixels unexplained that counts as lost")
     lost_frames: int = param(4, 1, 50, "frames", "lost this many frames in a row: start again")
     min_subject_px: int = param(150, 10, 5000, "px", "fewer subject pixels: nobody in view")

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracker.body import DOFS, LOWER, PARENTS, PART_NAMES, UPPER, descendants
-from tracker.limb_poses import LIMB_LIBRARY, Library, try_limb_poses
+from tracker.limb_poses import LIMB_LIBRARY, try_limb_poses
 
 Objective = Callable[[np.ndarray], np.ndarray]  # N x D states -> N scores (higher is better)
 # The same scores for N states that differ from a base state only in the parts named: lets a
@@ -103,15 +103,13 @@ def hill_climb(
     max_hypotheses: int,
     pass_shrink: float = 1.0,
     limb_poses: bool = True,
-    library: Library = LIMB_LIBRARY,
     steps: list[list[Move]] | None = None,
     moving_objective: MovingObjective | None = None,
 ) -> SearchResult:
     """Maximise `objective` from `start` by coordinate-wise grid search, inside joint limits.
 
     Each pass after the first narrows the grids by `pass_shrink`, so later passes refine.
-    With `limb_poses`, canonical whole-limb poses from `library` are tried first (see
-    tracker.limb_poses). Given a
+    With `limb_poses`, canonical whole-limb poses are tried first (see tracker.limb_poses). Given a
     `moving_objective`, each step's batch is scored with it (the same numbers, cheaper).
     """
     steps = search_steps() if steps is None else steps
@@ -131,8 +129,8 @@ def hill_climb(
         return s
 
     if limb_poses:
-        limbs = moving_parts([_unit(d) for dofs, _ in library for d in dofs])
-        best, best_score = try_limb_poses(lambda states: score(states, limbs), best, best_score, library)
+        limbs = moving_parts([_unit(d) for dofs, _ in LIMB_LIBRARY for d in dofs])
+        best, best_score = try_limb_poses(lambda states: score(states, limbs), best, best_score)
     step_parts = [moving_parts([m.direction for m in step]) for step in steps]
     for n_pass in range(max_passes):
         before = best_score

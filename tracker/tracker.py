@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracker.association import Association, DetectionOutcome, associate
-from tracker.body import DOFS, JOINT_NAMES, LOWER, N_DOF, UPPER, BodyModel, descendants
+from tracker.body import DOFS, JOINT_NAMES, LOWER, N_DOF, PARENTS, UPPER, BodyModel, descendants
 from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
-from tracker.limb_poses import LIMB_LIBRARY, START_LIBRARY, Library
+from tracker.limb_poses import RESTART_LIBRARY
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
@@ -261,7 +261,7 @@ class Tracker:
 
     def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None = None,
                passes: int | None = None, scale: float = 1.0, steps: list[list[Move]] | None = None,
-               limb_poses: bool | None = None, library: Library = LIMB_LIBRARY) -> SearchResult:
+               limb_poses: bool | None = None) -> SearchResult:
         """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
         number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
         own steps (one limb)."""
@@ -290,30 +290,29 @@ class Tracker:
             max_hypotheses=s.max_hypotheses * (4 if passes else 1),
             pass_shrink=s.pass_shrink,
             limb_poses=s.limb_poses if limb_poses is None else limb_poses,
-            library=library,
             steps=steps,
             moving_objective=moving_objective if self.params.draw_moving_only else None,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
         """Automatic start: from standing poses at a few headings and a crouch, each with the
-        body size its measured height implies, climb (trying the start's wider set of limb
-        poses); climb the best again, then each limb from its best canonical poses, and, the
-        first time, fit overall scale and limb lengths."""
+        body size its measured height implies, climb; climb the best again (whole-limb poses
+        tried with the trunk in place), then each limb from canonical poses spread over where it
+        can be, and, the first time, fit overall scale and limb lengths."""
         best: SearchResult | None = None
         best_model = self.model
         for crouching, yaws in ((False, (-30.0, 0.0, 30.0)), (True, (0.0,))):
             if self._fit_shape:
                 self._set_shape(BodyShape.for_height(height_scale(pre, crouching) * BodyShape().height), lik)
             for start in root_candidates(pre, self.model, yaws, crouching):
-                r = self._climb(lik, start, passes=3, scale=1.5, library=START_LIBRARY)
+                r = self._climb(lik, start, passes=3, scale=1.5)
                 if best is None or r.score > best.score:
                     best, best_model = r, self.model
         assert best is not None
         if best_model is not self.model:
             self.model = best_model
             lik.set_mesh(self.model.tracking_mesh)
-        again = self._climb(lik, best.state, passes=2, library=START_LIBRARY)
+        again = self._climb(lik, best.state, passes=2)
         best = again if again.score > best.score else best
         best = self._restart_limbs(lik, best, self.params.init.limb_restarts)
         if self._fit_shape:
@@ -326,27 +325,34 @@ class Tracker:
         return best
 
     def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int) -> SearchResult:
-        """Climb each limb again from its `keep` best canonical poses, the rest of the body held.
+        """Climb each limb one pass from its `keep` best canonical poses, the rest of the body
+        held, and the winner two more passes.
 
         One climb from the whole body's best start leaves a limb where the first moves took it:
-        an arm raised overhead, or bent in front of the chest, is far from the standing starts,
-        and a canonical pose near it scores well only once the climb has fitted it.
+        an arm raised overhead, or bent in front of the chest, is far from the standing starts.
+        A canonical pose near it often scores badly until climbed (a thin limb a little off
+        costs twice), so ranking them unclimbed finds it only when `keep` is most of them.
         """
         model = self.model
-        for dofs, poses in START_LIBRARY:
+        for dofs, poses in RESTART_LIBRARY:
             if keep == 0:
                 break
-            parts = descendants(DOFS[dofs[0]].part)
-            limb = [d for d, dof in enumerate(DOFS) if dof.part in parts]
+            root = DOFS[dofs[0]].part
+            while PARENTS[root] not in TRUNK_PARTS:  # the clavicle moves the arm too
+                root = PARENTS[root]
+            parts = descendants(root)
+            steps = search_steps([d for d, dof in enumerate(DOFS) if dof.part in parts])
             cands = np.repeat(best.state[None], len(poses), axis=0)
             cands[:, dofs] = poses
             cands = np.clip(cands, LOWER, UPPER)
             base = model.skin_matrices(best.state[None])[0]
             scores = lik.log_likelihood(model.skin_matrices(cands), base=base, moving=parts)
-            for j in np.argsort(-scores)[:keep]:
-                r = self._climb(lik, cands[j], passes=2, steps=search_steps(limb), limb_poses=False)
-                if r.score > best.score:
-                    best = r
+            climbed = [self._climb(lik, cands[j], passes=1, steps=steps, limb_poses=False)
+                       for j in np.argsort(-scores)[:keep]]  # fmt: skip
+            top = max(climbed, key=lambda r: r.score)
+            if top.score > best.score:
+                again = self._climb(lik, top.state, passes=2, steps=steps, limb_poses=False)
+                best = again if again.score > top.score else top
         return best
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:

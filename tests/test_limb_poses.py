@@ -1,0 +1,88 @@
+"""Canonical limb poses: the start's arm poses cover where an arm can be, and an automatic start
+finds an arm raised overhead by climbing each limb again from them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tracker.body import JOINT_NAMES, LOWER, UPPER, BodyModel, dof_index
+from tracker.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, arm_joints
+from tracker.params import TrackerParams
+from tracker.recording import load_recording, save_recording
+from tracker.render import Camera, ErrorModel, make_renderer
+from tracker.synth import Scene, SensorModel, plane_depths
+from tracker.tracker import Tracker
+
+SENSOR = SensorModel()
+FX, FY, CX, CY = SENSOR.intrinsics()
+CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
+
+
+def arm_features(model: BodyModel, side: str, dofs: list[int], values: np.ndarray) -> np.ndarray:
+    """Elbow and wrist relative to the shoulder, for arm values set on the standing pose."""
+    states = np.repeat(model.standing_state()[None], len(values), axis=0)
+    states[:, dofs] = values
+    at = model.joints(states)
+    shoulder, elbow, wrist = (at[:, j] for j in arm_joints(side))
+    return np.hstack([elbow - shoulder, wrist - shoulder])
+
+
+@pytest.mark.parametrize("side, k", [("l", 0), ("r", 2)])
+def test_the_start_arm_poses_cover_every_reachable_arm(side: str, k: int) -> None:
+    model = BodyModel()
+    dofs, poses = RESTART_LIBRARY[k]
+    assert len(poses) == 32 and np.all(poses >= LOWER[dofs]) and np.all(poses <= UPPER[dofs])
+    rng = np.random.default_rng(0)
+    arms = rng.uniform(LOWER[dofs], UPPER[dofs], (3000, len(dofs)))
+    arms = arms[np.linalg.norm(arms[:, :3], axis=1) <= np.pi]
+    near = np.linalg.norm(arm_features(model, side, dofs, arms)[:, None]
+                          - arm_features(model, side, dofs, poses)[None], axis=2).min(axis=1)  # fmt: skip
+    # Elbow and wrist together (6-D): about 0.24 m to the nearest pose for half of all arms.
+    assert near.max() < 0.40 and np.median(near) < 0.26
+    # The first is the arm hanging down, as it stands.
+    hanging = arm_features(model, side, dofs, model.standing_state()[dofs][None])
+    assert np.linalg.norm(arm_features(model, side, dofs, poses[:1]) - hanging) < 0.1
+
+
+def test_every_frame_keeps_the_plain_library() -> None:
+    assert [len(p) for _, p in LIMB_LIBRARY] == [24, 16, 24, 16]
+    assert [len(d) for d, _ in LIMB_LIBRARY] == [3, 3, 3, 3]
+
+
+def raised_arm_recording(path: Path) -> np.ndarray:
+    """One frame: standing, the right upper arm out to the side and the forearm straight up."""
+    model = BodyModel()
+    state = model.standing_state(position=(0.0, 0.07, 3.2), yaw=0.2)
+    for name, value in {"r_shoulder.rx": -1.2, "r_shoulder.rz": -0.7, "r_elbow.flex": 1.2,
+                        "r_elbow.twist": -1.4}.items():  # fmt: skip
+        state[dof_index(name)] = value
+    renderer = make_renderer(CAMERA, ErrorModel(), "gl", batch=1)
+    renderer.set_mesh(model.display_mesh)
+    body = renderer.render_depth(model.skin_matrices(state[None]))[0]
+    renderer.close()
+    background = plane_depths(Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5), CAMERA)
+    depth = np.where((body > 0) & (body < background), body, background)
+    gt = model.joints(state[None]).astype(np.float32)
+    save_recording(path, depth=np.round(depth * 1000).astype(np.uint16)[None], intrinsics=SENSOR.intrinsics(),
+                   timestamps=np.zeros(1), meta={"sensor": "test", "fps": 25.0, "source": "test"},
+                   gt_joints=gt, gt_joint_names=list(JOINT_NAMES))  # fmt: skip
+    return gt[0]
+
+
+def test_an_automatic_start_finds_an_arm_raised_overhead(tmp_path: Path) -> None:
+    gt = raised_arm_recording(tmp_path / "raised.npz")
+    frame = load_recording(tmp_path / "raised.npz").frame(0)
+    errors = {}
+    for restarts in (32, 0):
+        params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": restarts},
+                                          "evidence": {"use": False}})  # fmt: skip
+        tracker = Tracker(params)
+        errors[restarts] = np.linalg.norm(tracker.step(frame).joints - gt, axis=1)
+        tracker.close()
+    wrist = JOINT_NAMES.index("right_wrist")
+    assert errors[32].max() < 0.06  # every joint, the raised wrist included
+    # Without climbing the limbs again the arm stays where the standing start's climb left it.
+    assert errors[0][wrist] > 0.3
