@@ -6,7 +6,7 @@ import pytest
 from tracker.association import associate
 from tracker.body import DOFS, JOINT_NAMES, BodyModel, dof_index
 from tracker.detect import Detection
-from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, elbow_swivels, propagate
+from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate
 from tracker.likelihood import DepthLikelihood
 from tracker.params import EvidenceParams, LikelihoodParams, SearchParams
 from tracker.recording import Intrinsics
@@ -51,23 +51,6 @@ def test_a_joint_at_its_limit_leaves_the_move_to_the_others(model: BodyModel) ->
     out = propagate(model, state, anchor, target, EvidenceParams())
     assert np.linalg.norm(out.predicted - target) < 0.02
     assert out.state[elbow] >= DOFS[elbow].lower
-
-
-def test_an_elbow_swivel_keeps_the_wrist_and_moves_the_elbow_round(model: BodyModel) -> None:
-    state = model.standing_state(position=(0.0, 0.1, 3.0), yaw=0.2)
-    for name, value in {"l_shoulder.rx": -0.6, "l_shoulder.rz": 0.3, "l_elbow.flex": 1.3}.items():
-        state[dof_index(name)] = value
-    turned = elbow_swivels(model, state, "l", (-0.8, -0.4, 0.4, 0.8))
-    at = model.joints(np.vstack([state[None], turned]))
-    wrist, elbow, shoulder = (JOINT_NAMES.index(f"left_{j}") for j in ("wrist", "elbow", "shoulder"))
-    assert np.linalg.norm(at[1:, wrist] - at[0, wrist], axis=1).max() < 0.002
-    moved = np.linalg.norm(at[1:, elbow] - at[0, elbow], axis=1)
-    assert np.all(moved > 0.04) and moved[3] > moved[2]  # further round for the larger turn
-    # Only the shoulder's rotation changed; the elbow stays as far from the shoulder.
-    shoulder_dofs = {dof_index(f"l_shoulder.r{a}") for a in "xyz"}
-    assert set(np.flatnonzero(np.any(turned != state, axis=0))) <= shoulder_dofs
-    upper = np.linalg.norm(at[:, elbow] - at[:, shoulder], axis=1)
-    assert np.ptp(upper) < 1e-9
 
 
 class _Scene:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.body import DOFS, LOWER, PARENTS, PARTS, UPPER, BodyModel, matrix_to_rotvec, rotvec_to_matrix
+from tracker.body import DOFS, LOWER, PARENTS, PARTS, UPPER, BodyModel
 from tracker.params import EvidenceParams
 
 TRUNK_PARTS = frozenset({PARTS["pelvis"], PARTS["abdomen"], PARTS["chest"]})
@@ -159,24 +159,3 @@ def propagate(model: BodyModel, state: np.ndarray, anchor: Anchor, target: np.nd
     out = state.astype(np.float64).copy()
     out[dofs] = mean
     return Propagation(out, anchor_positions(model, out[None], anchor)[0], iterations)
-
-
-def elbow_swivels(model: BodyModel, state: np.ndarray, side: str, angles: tuple[float, ...]) -> np.ndarray:
-    """The arm of `side` ("l" or "r") turned by each angle (radians) about the line from its
-    shoulder to its wrist -> (len(angles), D) states: the wrist stays, the elbow goes round.
-
-    Evidence moves a hand onto its detection, but a hand's position cannot tell an elbow out
-    from an elbow down; these let the climb after propagation start from either. A turn that
-    would leave the shoulder's limits is clipped to them (the wrist then moves a little).
-    """
-    upper = PARTS[f"{side}_upper_arm"]
-    world = model.world_transforms(state[None])[0]
-    shoulder, wrist = world[upper, :3, 3], world[PARTS[f"{side}_hand"], :3, 3]
-    axis = (wrist - shoulder) / max(float(np.linalg.norm(wrist - shoulder)), 1e-9)
-    parent = world[PARENTS[upper], :3, :3]
-    local = parent.T @ world[upper, :3, :3]
-    turns = rotvec_to_matrix(np.outer(np.asarray(angles, dtype=np.float64), axis))
-    dofs = [d for d, dof in enumerate(DOFS) if dof.part == upper]  # the shoulder's rotation vector
-    out = np.repeat(state[None], len(angles), axis=0)
-    out[:, dofs] = matrix_to_rotvec(parent.T @ turns @ parent @ local)
-    return np.clip(out, LOWER, UPPER)

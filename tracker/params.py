@@ -90,8 +90,6 @@ class EvidenceParams:
     sigma_spread: float = param(0.2, 0.01, 1.0, "", "unscented alpha: how far sigma points spread")
     tolerance_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop relinearising below this change")
     climb_passes: int = param(2, 0, 5, "", "hill-climbing passes over the limb after propagation")
-    swivel_deg: float = param(45.0, 0.0, 90.0, "deg", "after a hand is propagated, also score the "
-                              "elbow turned by 1 and 2 times this about shoulder-wrist; 0 = off")
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ from tracker.body import DOFS, JOINT_NAMES, LOWER, N_DOF, PARENTS, UPPER, BodyMo
 from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
-from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs, elbow_swivels
+from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
 from tracker.limb_poses import RESTART_LIBRARY
@@ -238,19 +238,8 @@ class Tracker:
 
         def climb(start: np.ndarray, anchor: Anchor) -> SearchResult:
             limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
-            tried = 0
-            if anchor.label == "hand" and ep.swivel_deg > 0:  # elbow out, down or in: the best
-                step = np.deg2rad(ep.swivel_deg)
-                starts = np.vstack([start[None], elbow_swivels(self.model, start, anchor.name[0],
-                                                               (-2 * step, -step, step, 2 * step))])
-                scores = lik.log_likelihood(self.model.skin_matrices(starts))
-                if prior_fn is not None:
-                    scores = scores + prior_fn(starts)
-                start, tried = starts[int(np.argmax(scores))], len(starts)
-            result = self._climb(lik, start, prior_fn, passes=ep.climb_passes, steps=search_steps(limb),
-                                 limb_poses=False)
-            result.hypotheses += tried
-            return result
+            return self._climb(lik, start, prior_fn, passes=ep.climb_passes, steps=search_steps(limb),
+                               limb_poses=False)
 
         out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
         timings["evidence"] = time.perf_counter() - t
