@@ -62,6 +62,8 @@ class SearchParams:
     max_passes: int = param(3, 1, 10, "", "passes over the chain per frame")
     pass_shrink: float = param(0.7, 0.2, 1.0, "", "grid width of each pass relative to the last")
     limb_poses: bool = param(True, help="try canonical arm and leg poses before climbing")
+    restart_every: int = param(0, 0, 100, "frames", "every this many frames climb one limb (in turn) "
+                               "again from each of its spread canonical poses; 0 = never")
     min_gain: float = param(0.5, 0.0, 100.0, "nats", "stop when a pass gains less than this")
     max_hypotheses: int = param(4000, 100, 100000, "", "per-frame budget of evaluated poses")
     keep_best: int = param(48, 1, 512, "", "hypotheses kept in the result for display")

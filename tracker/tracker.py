@@ -157,6 +157,10 @@ class Tracker:
                 return log_prior(states, prev, vel, dyn)
 
             result = self._climb(lik, predict(prev, vel, dyn), prior_fn)
+            every = self.params.search.restart_every
+            if every and frame.index % every == 0:
+                limb = (frame.index // every) % len(RESTART_LIBRARY)
+                result = self._restart_limbs(lik, result, self.params.init.limb_restarts, prior_fn, [limb])
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
@@ -324,7 +328,8 @@ class Tracker:
             self._fit_shape = unexplained > self.params.init.lost_fraction
         return best
 
-    def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int) -> SearchResult:
+    def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int,
+                       prior_fn: Objective | None = None, limbs: list[int] | None = None) -> SearchResult:
         """Climb each limb one pass from its `keep` best canonical poses, the rest of the body
         held, and the winner two more passes.
 
@@ -334,9 +339,11 @@ class Tracker:
         costs twice), so ranking them unclimbed finds it only when `keep` is most of them.
         """
         model = self.model
-        for dofs, poses in RESTART_LIBRARY:
+        for k, (dofs, poses) in enumerate(RESTART_LIBRARY):
             if keep == 0:
                 break
+            if limbs is not None and k not in limbs:
+                continue
             root = DOFS[dofs[0]].part
             while PARENTS[root] not in TRUNK_PARTS:  # the clavicle moves the arm too
                 root = PARENTS[root]
@@ -347,11 +354,13 @@ class Tracker:
             cands = np.clip(cands, LOWER, UPPER)
             base = model.skin_matrices(best.state[None])[0]
             scores = lik.log_likelihood(model.skin_matrices(cands), base=base, moving=parts)
-            climbed = [self._climb(lik, cands[j], passes=1, steps=steps, limb_poses=False)
+            if prior_fn is not None:
+                scores = scores + prior_fn(cands)
+            climbed = [self._climb(lik, cands[j], prior_fn, passes=1, steps=steps, limb_poses=False)
                        for j in np.argsort(-scores)[:keep]]  # fmt: skip
             top = max(climbed, key=lambda r: r.score)
             if top.score > best.score:
-                again = self._climb(lik, top.state, passes=2, steps=steps, limb_poses=False)
+                again = self._climb(lik, top.state, prior_fn, passes=2, steps=steps, limb_poses=False)
                 best = again if again.score > top.score else top
         return best
 
