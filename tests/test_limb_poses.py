@@ -52,8 +52,8 @@ def test_every_frame_keeps_the_plain_library() -> None:
     assert [len(d) for d, _ in LIMB_LIBRARY] == [3, 3, 3, 3]
 
 
-def raised_arm_recording(path: Path) -> np.ndarray:
-    """One frame: standing, the right upper arm held forward and the forearm raised."""
+def raised_arm_recording(path: Path, frames: int = 1) -> np.ndarray:
+    """Standing still, the right upper arm held forward and the forearm raised."""
     model = BodyModel()
     state = model.standing_state(position=(0.0, 0.07, 3.2), yaw=0.2)
     for name, value in {"r_shoulder.rx": -1.5, "r_elbow.flex": 1.5, "r_elbow.twist": 1.2}.items():
@@ -65,9 +65,11 @@ def raised_arm_recording(path: Path) -> np.ndarray:
     background = plane_depths(Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5), CAMERA)
     depth = np.where((body > 0) & (body < background), body, background)
     gt = model.joints(state[None]).astype(np.float32)
-    save_recording(path, depth=np.round(depth * 1000).astype(np.uint16)[None], intrinsics=SENSOR.intrinsics(),
-                   timestamps=np.zeros(1), meta={"sensor": "test", "fps": 25.0, "source": "test"},
-                   gt_joints=gt, gt_joint_names=list(JOINT_NAMES))  # fmt: skip
+    depths = np.repeat(np.round(depth * 1000).astype(np.uint16)[None], frames, axis=0)
+    meta = {"sensor": "test", "fps": 25.0, "source": "test"}
+    save_recording(path, depth=depths, intrinsics=SENSOR.intrinsics(), timestamps=np.arange(frames) / 25.0,
+                   meta=meta, gt_joints=np.repeat(gt, frames, axis=0),
+                   gt_joint_names=list(JOINT_NAMES))  # fmt: skip
     return gt[0]
 
 
@@ -85,3 +87,22 @@ def test_an_automatic_start_finds_an_arm_held_forward_with_the_forearm_up(tmp_pa
     assert errors[32].max() < 0.06  # every joint, the raised wrist included (about 5 cm)
     # Without climbing the limbs again the arm stays where the standing start's climb left it.
     assert errors[0][wrist] > 0.3
+
+
+def test_restarts_while_tracking_find_the_limb_a_start_missed(tmp_path: Path) -> None:
+    gt = raised_arm_recording(tmp_path / "raised.npz", frames=3)
+    recording = load_recording(tmp_path / "raised.npz")
+    wrist = JOINT_NAMES.index("right_wrist")
+    errors = {}
+    for every in (1, 0):
+        # A start without restarts leaves the raised forearm wrong (test above); with one limb
+        # restarted per frame, frame 2 is the right arm's turn (left arm, left leg, right arm).
+        params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
+                                          "search": {"restart_every": every},
+                                          "evidence": {"use": False}})  # fmt: skip
+        tracker = Tracker(params)
+        joints = [tracker.step(recording.frame(i)).joints for i in range(3)]
+        tracker.close()
+        errors[every] = [float(np.linalg.norm(j[wrist] - gt[wrist])) for j in joints]
+    assert errors[1][0] > 0.3 and errors[1][2] < 0.06
+    assert min(errors[0]) > 0.3

@@ -160,7 +160,7 @@ class Tracker:
             every = self.params.search.restart_every
             if every and frame.index % every == 0:
                 limb = (frame.index // every) % len(RESTART_LIBRARY)
-                result = self._restart_limbs(lik, result, self.params.init.limb_restarts, prior_fn, [limb])
+                result = self._restart_limbs(lik, result, None, prior_fn, [limb])
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
@@ -328,10 +328,11 @@ class Tracker:
             self._fit_shape = unexplained > self.params.init.lost_fraction
         return best
 
-    def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int,
+    def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int | None,
                        prior_fn: Objective | None = None, limbs: list[int] | None = None) -> SearchResult:
-        """Climb each limb one pass from its `keep` best canonical poses, the rest of the body
-        held, and the winner two more passes.
+        """Climb each limb (or those of `limbs`, indices into RESTART_LIBRARY) one pass from its
+        `keep` best canonical poses (None: all), the rest of the body held, and the winner two
+        more passes.
 
         One climb from the whole body's best start leaves a limb where the first moves took it:
         an arm raised overhead, or bent in front of the chest, is far from the standing starts.
