@@ -138,7 +138,7 @@ def extremes(handle: Any) -> list[Any]:
     return []
 
 
-CHEAPEST = {"init": {"fit_body": False}, "detect": False, "render_batch": 1,
+CHEAPEST = {"init": {"fit_body": False, "limb_restarts": 0}, "detect": False, "render_batch": 1,
             "search": {"max_passes": 1, "max_hypotheses": 100, "coarse_points": 2, "fine_points": 0,
                        "keep_best": 1, "limb_poses": False},
             "likelihood": {"downsample": 4, "window": 3, "truncation_m": 0.02}}  # fmt: skip
