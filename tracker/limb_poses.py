@@ -29,7 +29,7 @@ Objective = Callable[[np.ndarray], np.ndarray]
 # Per limb: (degrees of freedom, K x len(dofs) values).
 Library = list[tuple[list[int], np.ndarray]]
 
-ARM_POSES = 32  # per arm: within 0.35 m (elbow and wrist together) of every reachable arm
+ARM_POSES = 32  # per arm: within 0.37 m (elbow and wrist together) of every reachable arm
 
 
 def arm_joints(side: str) -> list[int]:
@@ -107,14 +107,19 @@ def _restart_library() -> Library:
 RESTART_LIBRARY = _restart_library()
 
 
+def with_limb_poses(state: np.ndarray, dofs: list[int], poses: np.ndarray) -> np.ndarray:
+    """`state` with one limb's `dofs` set to each of `poses` -> K x D, inside the limits."""
+    out = np.repeat(state[None], len(poses), axis=0)
+    out[:, dofs] = poses
+    return np.clip(out, LOWER, UPPER)
+
+
 def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tuple[np.ndarray, float]:
     """Swap in canonical limb poses (all limbs' in one batch), keep each limb's best if it
     beats the current pose, and check the combination."""
     cands, owner = [], []
     for k, (dofs, poses) in enumerate(LIMB_LIBRARY):
-        c = np.repeat(state[None], len(poses), axis=0)
-        c[:, dofs] = poses
-        cands.append(np.clip(c, LOWER, UPPER))
+        cands.append(with_limb_poses(state, dofs, poses))
         owner += [k] * len(poses)
     all_c = np.concatenate(cands)
     s = objective(all_c)

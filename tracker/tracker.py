@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracker.association import Association, DetectionOutcome, associate
-from tracker.body import DOFS, JOINT_NAMES, LOWER, N_DOF, PARENTS, UPPER, BodyModel, descendants
+from tracker.body import DOFS, JOINT_NAMES, N_DOF, PARENTS, BodyModel, descendants
 from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
-from tracker.limb_poses import RESTART_LIBRARY
+from tracker.limb_poses import RESTART_LIBRARY, with_limb_poses
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
@@ -339,26 +339,24 @@ class Tracker:
         A canonical pose near it often scores badly until climbed (a thin limb a little off
         costs twice), so ranking them unclimbed finds it only when `keep` is most of them.
         """
+        if keep == 0:
+            return best
         model = self.model
-        for k, (dofs, poses) in enumerate(RESTART_LIBRARY):
-            if keep == 0:
-                break
-            if limbs is not None and k not in limbs:
-                continue
+        chosen = range(len(RESTART_LIBRARY)) if limbs is None else limbs
+        for dofs, poses in (RESTART_LIBRARY[k] for k in chosen):
             root = DOFS[dofs[0]].part
             while PARENTS[root] not in TRUNK_PARTS:  # the clavicle moves the arm too
                 root = PARENTS[root]
             parts = descendants(root)
             steps = search_steps([d for d, dof in enumerate(DOFS) if dof.part in parts])
-            cands = np.repeat(best.state[None], len(poses), axis=0)
-            cands[:, dofs] = poses
-            cands = np.clip(cands, LOWER, UPPER)
-            base = model.skin_matrices(best.state[None])[0]
-            scores = lik.log_likelihood(model.skin_matrices(cands), base=base, moving=parts)
-            if prior_fn is not None:
-                scores = scores + prior_fn(cands)
-            climbed = [self._climb(lik, cands[j], prior_fn, passes=1, steps=steps, limb_poses=False)
-                       for j in np.argsort(-scores)[:keep]]  # fmt: skip
+            cands = with_limb_poses(best.state, dofs, poses)
+            if keep is not None and keep < len(cands):  # rank them; all climbed need no ranking
+                base = model.skin_matrices(best.state[None])[0]
+                scores = lik.log_likelihood(model.skin_matrices(cands), base=base, moving=parts)
+                if prior_fn is not None:
+                    scores = scores + prior_fn(cands)
+                cands = cands[np.argsort(-scores)[:keep]]
+            climbed = [self._climb(lik, c, prior_fn, passes=1, steps=steps, limb_poses=False) for c in cands]
             top = max(climbed, key=lambda r: r.score)
             if top.score > best.score:
                 again = self._climb(lik, top.state, prior_fn, passes=2, steps=steps, limb_poses=False)
