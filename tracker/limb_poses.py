@@ -38,6 +38,12 @@ def arm_joints(side: str) -> list[int]:
     return [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("shoulder", "elbow", "wrist")]
 
 
+def leg_joints(side: str) -> list[int]:
+    """Indices of the hip, knee and ankle joints of side "l" or "r"."""
+    name = "left" if side == "l" else "right"
+    return [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("hip", "knee", "ankle")]
+
+
 def _arm(side: str) -> tuple[list[int], list[int]]:
     """(every degree of freedom of shoulder and elbow, grid points for each)."""
     dofs = [f"{side}_shoulder.rx", f"{side}_shoulder.ry", f"{side}_shoulder.rz",
@@ -105,6 +111,8 @@ def _restart_library() -> Library:
 
 
 RESTART_LIBRARY = _restart_library()
+# The joints along each limb of RESTART_LIBRARY, root first: where its poses put the limb.
+RESTART_JOINTS = [chain(side) for side, _ in SIDES for chain in (arm_joints, leg_joints)]
 
 
 def with_limb_poses(state: np.ndarray, dofs: list[int], poses: np.ndarray) -> np.ndarray:

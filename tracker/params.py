@@ -64,6 +64,9 @@ class SearchParams:
     limb_poses: bool = param(True, help="try canonical arm and leg poses before climbing")
     restart_every: int = param(0, 0, 100, "frames", "every this many frames climb one limb (in turn) "
                                "again from each of its spread canonical poses; 0 = never")
+    recover_px: int = param(30, 0, 2000, "px", "climb limbs again from the canonical poses through "
+                            "a patch of the subject left unexplained this large; 0 = never")
+    recover_poses: int = param(8, 1, 96, "poses", "canonical limb poses climbed per recovery")
     min_gain: float = param(0.5, 0.0, 100.0, "nats", "stop when a pass gains less than this")
     max_hypotheses: int = param(4000, 100, 100000, "", "per-frame budget of evaluated poses")
     keep_best: int = param(48, 1, 512, "", "hypotheses kept in the result for display")

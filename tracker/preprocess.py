@@ -350,13 +350,16 @@ def _ransac_plane(
 def _refine_plane(
     points: np.ndarray, plane: np.ndarray, inlier_m: float, prior: np.ndarray, max_angle_deg: float
 ) -> np.ndarray:
-    """Least-squares refit on the inliers of `plane` (twice); RANSAC triples are noisy.
+    """Least-squares refit on the inliers of `plane`; RANSAC triples are noisy.
 
-    A few hundred sampled inliers fix a plane to well under a degree, so `points` is the
+    The first refit takes points three times as far: a triple a few degrees off meets a noisy
+    far wall in a strip only, and a strip fixes no tilt across it, so refitting on it alone keeps
+    the tilt (and leaves the wall's far half in the subject). The next two narrow the band
+    again. A few hundred sampled inliers fix a plane to well under a degree, so `points` is the
     RANSAC sample, not the whole image.
     """
-    for _ in range(2):
-        inliers = points[np.abs(points @ plane[:3] + plane[3]) < inlier_m]
+    for band in (3 * inlier_m, inlier_m, inlier_m):
+        inliers = points[np.abs(points @ plane[:3] + plane[3]) < band]
         if len(inliers) < 3:
             break
         centre = inliers.mean(axis=0)

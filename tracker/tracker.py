@@ -27,6 +27,7 @@ from tracker.limb_poses import RESTART_LIBRARY, with_limb_poses
 from tracker.params import TrackerParams
 from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
+from tracker.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
 from tracker.search import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.shape import BodyShape
 from tracker.skin import skin_vertices
@@ -90,6 +91,7 @@ class Tracker:
         self.velocity = np.zeros(N_DOF)
         self.previous: Preprocessed | None = None
         self.lost_count = 0
+        self._grids: tuple[BodyModel, list[LimbGrid]] | None = None  # recovery's, for this body
 
     @classmethod
     def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
@@ -161,6 +163,7 @@ class Tracker:
             if every and frame.index % every == 0:
                 limb = (frame.index // every) % len(RESTART_LIBRARY)
                 result = self._restart_limbs(lik, result, None, prior_fn, [limb])
+            result = self._recover(lik, result, pre, frame, prior_fn)
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
@@ -180,9 +183,11 @@ class Tracker:
         self.state = best
         if unexplained > self.params.init.lost_fraction:
             self.lost_count += 1
-            status = "lost"
-            if self.lost_count >= self.params.init.lost_frames:
+            # A start that does not explain the view is no lock: start afresh on the next frame
+            # rather than track a wrong pose for lost_frames (a bad first segmentation).
+            if status == "started" or self.lost_count >= self.params.init.lost_frames:
                 self.reset()
+            status = "lost"
         else:
             self.lost_count = 0
         world = self.model.world_transforms(best[None])[0]
@@ -330,9 +335,8 @@ class Tracker:
 
     def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int | None,
                        prior_fn: Objective | None = None, limbs: list[int] | None = None) -> SearchResult:
-        """Climb each limb (or those of `limbs`, indices into RESTART_LIBRARY) one pass from its
-        `keep` best canonical poses (None: all), the rest of the body held, and the winner two
-        more passes.
+        """Climb each limb (or those of `limbs`, indices into RESTART_LIBRARY) from its `keep`
+        best canonical poses (None: all), as `_climb_limb_poses` does.
 
         One climb from the whole body's best start leaves a limb where the first moves took it:
         an arm raised overhead, or bent in front of the chest, is far from the standing starts.
@@ -341,27 +345,62 @@ class Tracker:
         """
         if keep == 0:
             return best
-        model = self.model
-        chosen = range(len(RESTART_LIBRARY)) if limbs is None else limbs
-        for dofs, poses in (RESTART_LIBRARY[k] for k in chosen):
-            root = DOFS[dofs[0]].part
-            while PARENTS[root] not in TRUNK_PARTS:  # the clavicle moves the arm too
-                root = PARENTS[root]
-            parts = descendants(root)
-            steps = search_steps([d for d, dof in enumerate(DOFS) if dof.part in parts])
-            cands = with_limb_poses(best.state, dofs, poses)
-            if keep is not None and keep < len(cands):  # rank them; all climbed need no ranking
-                base = model.skin_matrices(best.state[None])[0]
-                scores = lik.log_likelihood(model.skin_matrices(cands), base=base, moving=parts)
+        for k in range(len(RESTART_LIBRARY)) if limbs is None else limbs:
+            dofs, poses = RESTART_LIBRARY[k]
+            if keep is not None and keep < len(poses):  # rank them; all climbed need no ranking
+                cands = with_limb_poses(best.state, dofs, poses)
+                base = self.model.skin_matrices(best.state[None])[0]
+                scores = lik.log_likelihood(self.model.skin_matrices(cands), base=base,
+                                            moving=self._limb_parts(k))  # fmt: skip
                 if prior_fn is not None:
                     scores = scores + prior_fn(cands)
-                cands = cands[np.argsort(-scores)[:keep]]
-            climbed = [self._climb(lik, c, prior_fn, passes=1, steps=steps, limb_poses=False) for c in cands]
-            top = max(climbed, key=lambda r: r.score)
-            if top.score > best.score:
-                again = self._climb(lik, top.state, prior_fn, passes=2, steps=steps, limb_poses=False)
-                best = again if again.score > top.score else top
+                poses = poses[np.argsort(-scores)[:keep]]
+            best = self._climb_limb_poses(lik, best, k, poses, prior_fn)
         return best
+
+    def _recover(self, lik: DepthLikelihood, best: SearchResult, pre: Preprocessed, frame: Frame,
+                 prior_fn: Objective) -> SearchResult:  # fmt: skip
+        """Where the climbed pose leaves a patch of the subject unexplained, climb the limbs
+        again from the canonical poses that pass through it (see tracker.recovery)."""
+        sp = self.params.search
+        if not sp.recover_px:
+            return best
+        _, residual = lik.residual(self.model.skin_matrices(best.state[None])[0])
+        patch = unexplained_patch(residual, pre.subject_depth, self.params.likelihood.truncation_m,
+                                  sp.recover_px)  # fmt: skip
+        if patch is None:
+            return best
+        if self._grids is None or self._grids[0] is not self.model:
+            self._grids = (self.model, limb_grids(self.model))
+        for k, dofs, poses in recovery_candidates(self.model, self._grids[1], best.state, patch,
+                                                  pre.subject_depth, frame.intrinsics,
+                                                  sp.recover_poses):  # fmt: skip
+            best = self._climb_limb_poses(lik, best, k, poses, prior_fn, dofs)
+        return best
+
+    @staticmethod
+    def _limb_parts(k: int) -> frozenset[int]:
+        """Parts moved by limb k of RESTART_LIBRARY, from its clavicle or hip outward."""
+        root = DOFS[RESTART_LIBRARY[k][0][0]].part
+        while PARENTS[root] not in TRUNK_PARTS:  # the clavicle moves the arm too
+            root = PARENTS[root]
+        return descendants(root)
+
+    def _climb_limb_poses(self, lik: DepthLikelihood, best: SearchResult, k: int,
+                          poses: np.ndarray, prior_fn: Objective | None,
+                          dofs: list[int] | None = None) -> SearchResult:  # fmt: skip
+        """Climb limb k one pass from each of `poses` (values of `dofs`, by default its
+        library's), the rest of the body held; the best two more passes; kept if it beats
+        `best`."""
+        parts = self._limb_parts(k)
+        steps = search_steps([d for d, dof in enumerate(DOFS) if dof.part in parts])
+        cands = with_limb_poses(best.state, RESTART_LIBRARY[k][0] if dofs is None else dofs, poses)
+        climbed = [self._climb(lik, c, prior_fn, passes=1, steps=steps, limb_poses=False) for c in cands]
+        top = max(climbed, key=lambda r: r.score)
+        if top.score <= best.score:
+            return best
+        again = self._climb(lik, top.state, prior_fn, passes=2, steps=steps, limb_poses=False)
+        return again if again.score > top.score else top
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
         """Try nearby overall scales, then arm and leg lengths; keep whatever fits best. Only one
