@@ -37,8 +37,9 @@ from tracker.params import TrackerParams
 from tracker.recording import Recording, load_recording, save_recording
 
 # Quick tracking to have frames to show (the server is measured, not the tracker): no body fit,
-# no limb restarts at the start, one pass.
-FAST = {"init": {"fit_body": False, "limb_restarts": 0}, "search": {"max_passes": 1, "max_hypotheses": 400}}
+# no limb restarts at the start nor recovery of lost limbs, one pass.
+FAST = {"init": {"fit_body": False, "limb_restarts": 0},
+        "search": {"max_passes": 1, "max_hypotheses": 400, "recover_px": 0}}
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",

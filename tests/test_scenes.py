@@ -28,8 +28,9 @@ from tracker.track import track_recording
 REPO = Path(__file__).resolve().parents[1]
 MOTION_DIR = Path(os.environ.get("MOTION_DIR", REPO.parent / "shared" / "motion"))
 FAST = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 600}}
-# The scenes whose scores are not asserted: no limb restarts at their starts either.
-LIGHT = {"init": {"fit_body": False, "limb_restarts": 0}, "search": {"max_passes": 1, "max_hypotheses": 250}}
+# The scenes whose scores are not asserted: no limb restarts at their starts, no recovery either.
+LIGHT = {"init": {"fit_body": False, "limb_restarts": 0},
+         "search": {"max_passes": 1, "max_hypotheses": 250, "recover_px": 0}}
 FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 4
 ACCURATE = ("walk_out", "frame_gap")  # the scenes whose scores are asserted get the larger budget
 PELVIS = JOINT_NAMES.index("pelvis")
