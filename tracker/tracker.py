@@ -11,7 +11,7 @@ through the automatic start instead of the prediction.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -397,10 +397,15 @@ class Tracker:
         cands = with_limb_poses(best.state, RESTART_LIBRARY[k][0] if dofs is None else dofs, poses)
         climbed = [self._climb(lik, c, prior_fn, passes=1, steps=steps, limb_poses=False) for c in cands]
         top = max(climbed, key=lambda r: r.score)
+        spent = best.hypotheses + sum(r.hypotheses for r in climbed)
         if top.score <= best.score:
-            return best
+            return replace(best, hypotheses=spent)
         again = self._climb(lik, top.state, prior_fn, passes=2, steps=steps, limb_poses=False)
-        return again if again.score > top.score else top
+        won = again if again.score > top.score else top
+        # The frame's climb as it was, one more entry for what this gained, and every pose tried.
+        return SearchResult(won.state, won.score, [*best.pass_scores, won.score],
+                            spent + again.hypotheses, best.tried_states + won.tried_states,
+                            best.tried_scores + won.tried_scores)  # fmt: skip
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
         """Try nearby overall scales, then arm and leg lengths; keep whatever fits best. Only one
