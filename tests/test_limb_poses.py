@@ -98,7 +98,7 @@ def test_restarts_while_tracking_find_the_limb_a_start_missed(tmp_path: Path) ->
         # A start without restarts leaves the raised forearm wrong (test above); with one limb
         # restarted per frame, frame 2 is the right arm's turn (left arm, left leg, right arm).
         params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
-                                          "search": {"restart_every": every},
+                                          "search": {"restart_every": every, "recover_px": 0},
                                           "evidence": {"use": False}})  # fmt: skip
         tracker = Tracker(params)
         joints = [tracker.step(recording.frame(i)).joints for i in range(3)]
