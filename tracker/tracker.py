@@ -305,25 +305,29 @@ class Tracker:
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
         """Automatic start: from standing poses at a few headings and a crouch, each with the
-        body size its measured height implies, climb; climb the best again (whole-limb poses
-        tried with the trunk in place), then each limb from canonical poses spread over where it
-        can be, and, the first time, fit overall scale and limb lengths."""
+        body size its measured height implies, climb; climb the best standing and the crouch
+        again (whole-limb poses tried with the trunk in place), then each limb from canonical
+        poses spread over where it can be; keep the better and, the first time, fit overall scale
+        and limb lengths."""
         best: SearchResult | None = None
         best_model = self.model
         for crouching, yaws in ((False, (-30.0, 0.0, 30.0)), (True, (0.0,))):
             if self._fit_shape:
                 self._set_shape(BodyShape.for_height(height_scale(pre, crouching) * BodyShape().height), lik)
-            for start in root_candidates(pre, self.model, yaws, crouching):
-                r = self._climb(lik, start, passes=3, scale=1.5)
-                if best is None or r.score > best.score:
-                    best, best_model = r, self.model
+            posture = max((self._climb(lik, start, passes=3, scale=1.5)
+                           for start in root_candidates(pre, self.model, yaws, crouching)),
+                          key=lambda r: r.score)  # fmt: skip
+            # Standing and crouching are told apart only once each is finished: a crouch with the
+            # arms out scores below a small standing body until its limbs are climbed again.
+            again = self._climb(lik, posture.state, passes=2)
+            posture = again if again.score > posture.score else posture
+            posture = self._restart_limbs(lik, posture, self.params.init.limb_restarts)
+            if best is None or posture.score > best.score:
+                best, best_model = posture, self.model
         assert best is not None
         if best_model is not self.model:
             self.model = best_model
             lik.set_mesh(self.model.tracking_mesh)
-        again = self._climb(lik, best.state, passes=2)
-        best = again if again.score > best.score else best
-        best = self._restart_limbs(lik, best, self.params.init.limb_restarts)
         if self._fit_shape:
             best = self._fit_body(lik, best)
             # Keep the fitted body only once a start explains the view; a failed start (a bad
