@@ -89,20 +89,27 @@ def test_an_automatic_start_finds_an_arm_held_forward_with_the_forearm_up(tmp_pa
     assert errors[0][wrist] > 0.3
 
 
+def track_without_start_restarts(path: Path, search: dict) -> list[np.ndarray]:
+    """Joints of every frame of the recording at `path`, model-based, with the given search
+    parameters and a start that climbs no limb again (so it misses a raised forearm)."""
+    recording = load_recording(path)
+    params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
+                                      "search": search, "evidence": {"use": False}})  # fmt: skip
+    tracker = Tracker(params)
+    joints = [tracker.step(recording.frame(i)).joints for i in range(len(recording))]
+    tracker.close()
+    return joints
+
+
 def test_restarts_while_tracking_find_the_limb_a_start_missed(tmp_path: Path) -> None:
     gt = raised_arm_recording(tmp_path / "raised.npz", frames=3)
-    recording = load_recording(tmp_path / "raised.npz")
     wrist = JOINT_NAMES.index("right_wrist")
     errors = {}
     for every in (1, 0):
         # A start without restarts leaves the raised forearm wrong (test above); with one limb
         # restarted per frame, frame 2 is the right arm's turn (left arm, left leg, right arm).
-        params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
-                                          "search": {"restart_every": every, "recover_px": 0},
-                                          "evidence": {"use": False}})  # fmt: skip
-        tracker = Tracker(params)
-        joints = [tracker.step(recording.frame(i)).joints for i in range(3)]
-        tracker.close()
+        joints = track_without_start_restarts(tmp_path / "raised.npz",
+                                              {"restart_every": every, "recover_px": 0})  # fmt: skip
         errors[every] = [float(np.linalg.norm(j[wrist] - gt[wrist])) for j in joints]
     assert errors[1][0] > 0.3 and errors[1][2] < 0.06
     assert min(errors[0]) > 0.3

@@ -7,13 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.test_limb_poses import raised_arm_recording
+from tests.test_limb_poses import raised_arm_recording, track_without_start_restarts
 from tracker.body import JOINT_NAMES, BodyModel
 from tracker.limb_poses import RESTART_JOINTS
-from tracker.params import TrackerParams
-from tracker.recording import load_recording
 from tracker.recovery import limb_grids, recovery_candidates, unexplained_patch
-from tracker.tracker import Tracker
 
 T = 0.1
 
@@ -67,16 +64,10 @@ def test_the_grid_poses_nearest_a_limbs_points_put_that_limb_there() -> None:
 
 def test_tracking_finds_a_forearm_again_that_the_start_left_wrong(tmp_path: Path) -> None:
     gt = raised_arm_recording(tmp_path / "raised.npz", frames=3)
-    recording = load_recording(tmp_path / "raised.npz")
     wrist = JOINT_NAMES.index("right_wrist")
     errors = {}
     for px in (30, 0):
-        params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
-                                          "search": {"recover_px": px},
-                                          "evidence": {"use": False}})  # fmt: skip
-        tracker = Tracker(params)
-        joints = [tracker.step(recording.frame(i)).joints for i in range(3)]
-        tracker.close()
+        joints = track_without_start_restarts(tmp_path / "raised.npz", {"recover_px": px})
         errors[px] = [np.linalg.norm(j - gt, axis=1) for j in joints]
     assert errors[30][0][wrist] > 0.3  # the start without restarts misses it
     assert errors[30][1].max() < 0.1  # found on the next frame

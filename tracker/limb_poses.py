@@ -44,11 +44,28 @@ def leg_joints(side: str) -> list[int]:
     return [list(JOINT_NAMES).index(f"{name}_{j}") for j in ("hip", "knee", "ankle")]
 
 
-def _arm(side: str) -> tuple[list[int], list[int]]:
+def arm_grid(side: str) -> tuple[list[int], list[int]]:
     """(every degree of freedom of shoulder and elbow, grid points for each)."""
     dofs = [f"{side}_shoulder.rx", f"{side}_shoulder.ry", f"{side}_shoulder.rz",
             f"{side}_elbow.flex", f"{side}_elbow.twist"]  # fmt: skip
     return [DOF_NAMES.index(d) for d in dofs], [9, 7, 9, 4, 3]
+
+
+def leg_grid(side: str) -> tuple[list[int], list[int]]:
+    """(every degree of freedom of hip and knee, grid points for each)."""
+    dofs = [f"{side}_hip.rx", f"{side}_hip.ry", f"{side}_hip.rz", f"{side}_knee.flex"]
+    return [DOF_NAMES.index(d) for d in dofs], [9, 5, 7, 5]
+
+
+def grid_poses(dofs: list[int], points: list[int]) -> np.ndarray:
+    """Every combination of `points[i]` values of each of `dofs` across its limits -> G x len(dofs).
+
+    Shoulder and hip rotation vectors longer than pi are left out: they repeat shorter ones
+    turned the other way, in contorted corners of the limits.
+    """
+    axes = [np.linspace(LOWER[d], UPPER[d], n) for d, n in zip(dofs, points, strict=True)]
+    values = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(dofs))
+    return values[np.linalg.norm(values[:, :3], axis=1) <= np.pi]
 
 
 def _plain_arm(side: str, sign: float) -> tuple[list[int], np.ndarray]:
@@ -67,15 +84,10 @@ def _plain_leg(side: str, sign: float) -> tuple[list[int], np.ndarray]:
 
 def spread_poses(dofs: list[int], points: list[int], joints: list[int], count: int,
                  model: BodyModel | None = None) -> np.ndarray:  # fmt: skip
-    """`count` x len(dofs) values of `dofs` spread over where the middle and end joints can be.
-
-    Shoulder and hip rotation vectors longer than pi are left out: they repeat shorter ones
-    turned the other way, in contorted corners of the limits.
-    """
+    """`count` x len(dofs) values of `dofs` spread over where the middle and end joints can be,
+    chosen from `grid_poses(dofs, points)`."""
     model = model or BodyModel()
-    grids = [np.linspace(LOWER[d], UPPER[d], n) for d, n in zip(dofs, points, strict=True)]
-    values = np.stack(np.meshgrid(*grids, indexing="ij"), axis=-1).reshape(-1, len(dofs))
-    values = values[np.linalg.norm(values[:, :3], axis=1) <= np.pi]
+    values = grid_poses(dofs, points)
     # Least turned first, so that of poses placing the joints alike (a straight arm at any
     # twist) the sampling keeps the plainest.
     values = values[np.argsort(np.abs(values).sum(axis=1), kind="stable")]
@@ -104,7 +116,7 @@ def _restart_library() -> Library:
     model = BodyModel()
     library = []
     for side, sign in SIDES:
-        dofs, points = _arm(side)
+        dofs, points = arm_grid(side)
         library += [(dofs, spread_poses(dofs, points, arm_joints(side), ARM_POSES, model)),
                     _plain_leg(side, sign)]  # fmt: skip
     return library

@@ -17,13 +17,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tracker.body import DOF_NAMES, DOFS, LOWER, PARENTS, UPPER, BodyModel
-from tracker.limb_poses import RESTART_JOINTS, RESTART_LIBRARY
+from tracker.body import DOF_NAMES, DOFS, PARENTS, BodyModel
+from tracker.limb_poses import RESTART_JOINTS, RESTART_LIBRARY, arm_grid, grid_poses, leg_grid
 from tracker.recording import Intrinsics
 
-# Grid points per freedom: shoulder rx, ry, rz, elbow flex, twist; hip rx, ry, rz, knee flex.
-ARM_GRID = ("shoulder.rx", "shoulder.ry", "shoulder.rz", "elbow.flex", "elbow.twist"), (9, 7, 9, 4, 3)
-LEG_GRID = ("hip.rx", "hip.ry", "hip.rz", "knee.flex"), (9, 5, 7, 5)
 DISTINCT_M = 0.15  # poses kept per recovery differ by this much (middle and end joints together)
 
 
@@ -64,15 +61,12 @@ class LimbGrid:
 
 
 def limb_grids(model: BodyModel) -> list[LimbGrid]:
-    """Every limb's grid for this body (a second or so: computed once per body)."""
+    """Every limb's grid (`arm_grid`, `leg_grid`) for this body (half a second: once per body)."""
     grids = []
     for k, (library_dofs, _) in enumerate(RESTART_LIBRARY):
-        side = DOF_NAMES[library_dofs[0]][0]
-        names, points = ARM_GRID if "shoulder" in DOF_NAMES[library_dofs[0]] else LEG_GRID
-        dofs = [DOF_NAMES.index(f"{side}_{n}") for n in names]
-        axes = [np.linspace(LOWER[d], UPPER[d], p) for d, p in zip(dofs, points, strict=True)]
-        poses = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(dofs))
-        poses = poses[np.linalg.norm(poses[:, :3], axis=1) <= np.pi]  # longer ones repeat others
+        name = DOF_NAMES[library_dofs[0]]
+        dofs, points = (arm_grid if "shoulder" in name else leg_grid)(name[0])
+        poses = grid_poses(dofs, points)
         states = np.repeat(model.standing_state()[None], len(poses), axis=0)
         states[:, dofs] = poses
         world = model.world_transforms(states)

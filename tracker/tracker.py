@@ -359,7 +359,7 @@ class Tracker:
                 if prior_fn is not None:
                     scores = scores + prior_fn(cands)
                 poses = poses[np.argsort(-scores)[:keep]]
-            best = self._climb_limb_poses(lik, best, k, poses, prior_fn)
+            best = self._climb_limb_poses(lik, best, k, dofs, poses, prior_fn)
         return best
 
     def _recover(self, lik: DepthLikelihood, best: SearchResult, pre: Preprocessed, frame: Frame,
@@ -379,7 +379,7 @@ class Tracker:
         for k, dofs, poses in recovery_candidates(self.model, self._grids[1], best.state, patch,
                                                   pre.subject_depth, frame.intrinsics,
                                                   sp.recover_poses):  # fmt: skip
-            best = self._climb_limb_poses(lik, best, k, poses, prior_fn, dofs)
+            best = self._climb_limb_poses(lik, best, k, dofs, poses, prior_fn)
         return best
 
     @staticmethod
@@ -390,15 +390,13 @@ class Tracker:
             root = PARENTS[root]
         return descendants(root)
 
-    def _climb_limb_poses(self, lik: DepthLikelihood, best: SearchResult, k: int,
-                          poses: np.ndarray, prior_fn: Objective | None,
-                          dofs: list[int] | None = None) -> SearchResult:  # fmt: skip
-        """Climb limb k one pass from each of `poses` (values of `dofs`, by default its
-        library's), the rest of the body held; the best two more passes; kept if it beats
-        `best`."""
+    def _climb_limb_poses(self, lik: DepthLikelihood, best: SearchResult, k: int, dofs: list[int],
+                          poses: np.ndarray, prior_fn: Objective | None) -> SearchResult:  # fmt: skip
+        """Climb limb k (of RESTART_LIBRARY) one pass from each of `poses` (values of `dofs`),
+        the rest of the body held; the best two more passes; kept if it beats `best`."""
         parts = self._limb_parts(k)
         steps = search_steps([d for d, dof in enumerate(DOFS) if dof.part in parts])
-        cands = with_limb_poses(best.state, RESTART_LIBRARY[k][0] if dofs is None else dofs, poses)
+        cands = with_limb_poses(best.state, dofs, poses)
         climbed = [self._climb(lik, c, prior_fn, passes=1, steps=steps, limb_poses=False) for c in cands]
         top = max(climbed, key=lambda r: r.score)
         spent = best.hypotheses + sum(r.hypotheses for r in climbed)
