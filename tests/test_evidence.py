@@ -69,11 +69,12 @@ class _Scene:
     def objective(self, states: np.ndarray) -> np.ndarray:
         return self.lik.log_likelihood(self.model.skin_matrices(states))
 
-    def climb(self, start: np.ndarray, anchor):
+    def climb(self, start: np.ndarray, anchor, backing):
         s = SearchParams()
         limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
         return hill_climb(
-            self.objective, start, coarse_points=s.coarse_points, coarse_rot=s.coarse_rot_rad,
+            lambda states: self.objective(states) + backing(states), start,
+            coarse_points=s.coarse_points, coarse_rot=s.coarse_rot_rad,
             coarse_trans=s.coarse_trans_m, fine_points=s.fine_points, fine_fraction=s.fine_fraction,
             max_passes=2, min_gain=s.min_gain, max_hypotheses=2000, pass_shrink=s.pass_shrink,
             limb_poses=False, steps=search_steps(limb),
@@ -136,7 +137,7 @@ def test_switches_prune_and_threshold(model: BodyModel) -> None:
     head = anchor_positions(model, state[None], anchors(model)["head"][0])[0]
     calls = []
 
-    def climb(start, anchor):
+    def climb(start, anchor, backing):
         calls.append(anchor.name)
         from tracker.search import SearchResult
 

@@ -6,6 +6,12 @@ be either hand). Then, one at a time, the pose is moved to the detection by evid
 propagation, hill-climbed from there, and kept only if the full objective beats the best so far
 (by a margin, so that noise-level gains do not move limbs),
 so a false detection (on the floor, on the torso) costs a few hypotheses and changes nothing.
+
+The objective states are judged by is the depth one plus the detections' support: each detection
+its part explains (within the pruning radius, Gaussian falloff) adds `support_nats` times its
+score. Where the depth cannot tell two poses apart (an arm behind the torso seen from the side
+scores the same in front of it) the detection decides; a false one never outweighs the pixels a
+limb moved onto it leaves unexplained.
 """
 
 from __future__ import annotations
@@ -19,9 +25,11 @@ from tracker.body import BodyModel
 from tracker.detect import Detection
 from tracker.evidence import Anchor, anchor_positions, anchors, propagate
 from tracker.params import EvidenceParams
-from tracker.search import SearchResult
+from tracker.search import Objective, SearchResult
 
-Climb = Callable[[np.ndarray, Anchor], SearchResult]  # start state, the part moved -> result
+# start state, the part moved, what to add to the objective -> the climb's result (its score
+# with that addition)
+Climb = Callable[[np.ndarray, Anchor, Objective], SearchResult]
 
 STATUSES = ("accepted", "rejected", "pruned", "ignored")
 
@@ -33,7 +41,7 @@ class Proposal:
     part: str
     propagated: np.ndarray  # (D,) posterior mode of the evidence update
     state: np.ndarray  # (D,) after hill climbing from it
-    score: float  # full objective of `state`
+    score: float  # depth (and prior) objective of `state`, without the detections' support
     accepted: bool
     hypotheses: int
 
@@ -76,27 +84,31 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
                  for a in by_label[det.label] if a.name not in skip]
         return sorted(found, key=lambda t: t[0])
 
-    def radius(det: Detection) -> float:
-        return params.prune_foot_m if det.label == "foot" else params.prune_m
-
     outcomes: list[DetectionOutcome] = []
     explained: set[str] = set()
+    judged: list[Detection] = []
     for det in detections:
         ranked = nearest(det, best, set())
         dist, anchor = ranked[0]
         if det.score < params.min_score or _at_border(det, image_size, params.border_px):
             outcomes.append(DetectionOutcome(det, "ignored", anchor.name, dist))
-        elif params.prune and dist < radius(det) and anchor.name not in explained:
+            continue
+        judged.append(det)
+        if params.prune and dist < _radius(det, params) and anchor.name not in explained:
             explained.add(anchor.name)
             outcomes.append(DetectionOutcome(det, "pruned", anchor.name, dist))
         else:
             outcomes.append(DetectionOutcome(det, "pending", anchor.name, dist))
 
+    def backing(states: np.ndarray) -> np.ndarray:
+        return support(model, judged, states, params)
+
+    best_support = float(backing(best[None])[0])
     budget = params.max_candidates
     for out in sorted((o for o in outcomes if o.status == "pending"), key=lambda o: -o.detection.score):
         det = out.detection
         ranked = nearest(det, best, explained)
-        if params.prune and ranked and ranked[0][0] < radius(det):
+        if params.prune and ranked and ranked[0][0] < _radius(det, params):
             # An accepted correspondence moved this detection's part onto it.
             out.status, out.part = "pruned", ranked[0][1].name
             explained.add(ranked[0][1].name)
@@ -106,19 +118,47 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
                 break
             budget -= 1
             moved = propagate(model, best, anchor, np.asarray(det.position), params)
-            climbed = climb(moved.state, anchor)
+            climbed = climb(moved.state, anchor, backing)
             hypotheses += climbed.hypotheses
-            accepted = climbed.score > best_score + params.min_gain
-            out.proposals.append(Proposal(anchor.name, moved.state, climbed.state, climbed.score,
+            climbed_support = float(backing(climbed.state[None])[0])
+            score = climbed.score - climbed_support  # the depth (and prior) objective alone
+            accepted = climbed.score > best_score + best_support + params.min_gain
+            out.proposals.append(Proposal(anchor.name, moved.state, climbed.state, score,
                                           accepted, climbed.hypotheses))
             if accepted:
-                best, best_score = climbed.state.copy(), climbed.score
+                best, best_score, best_support = climbed.state.copy(), score, climbed_support
                 out.status, out.part = "accepted", anchor.name
                 explained.add(anchor.name)
                 break
         if out.status == "pending":
             out.status = "rejected" if out.proposals else "ignored"
     return Association(best, best_score, outcomes, hypotheses)
+
+
+def support(model: BodyModel, detections: list[Detection], states: np.ndarray,
+            params: EvidenceParams) -> np.ndarray:
+    """How much the detections back each of N states (nats, (N,)): every anchor adds
+    `support_nats` x score x exp(-d^2 / 2 r^2) of the detection of its label that backs it most,
+    r its pruning radius; so two hand detections on one hand count once."""
+    total = np.zeros(len(states))
+    if not params.support_nats or not detections:
+        return total
+    for label, group in anchors(model).items():
+        dets = [d for d in detections if d.label == label]
+        if not dets:
+            continue
+        where = np.array([d.position for d in dets])  # K x 3
+        weight = params.support_nats * np.array([d.score for d in dets])
+        r = _radius(dets[0], params)
+        for a in group:
+            d2 = ((anchor_positions(model, states, a)[:, None] - where[None]) ** 2).sum(-1)  # N x K
+            total += (weight * np.exp(-0.5 * d2 / r**2)).max(axis=1)
+    return total
+
+
+def _radius(det: Detection, params: EvidenceParams) -> float:
+    """Within this of its part a detection counts as explained."""
+    return params.prune_foot_m if det.label == "foot" else params.prune_m
 
 
 def _at_border(det: Detection, image_size: tuple[int, int] | None, border_px: int) -> bool:

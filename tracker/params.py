@@ -82,6 +82,8 @@ class EvidenceParams:
     prune_m: float = param(0.1, 0.01, 0.5, "m", "a head or hand detection this near its part is explained")
     prune_foot_m: float = param(0.18, 0.01, 0.5, "m", "the same for feet (toe or heel: less precise)")
     min_gain: float = param(1.0, 0.0, 100.0, "nats", "a correspondence must raise the objective this much")
+    support_nats: float = param(40.0, 0.0, 500.0, "nats", "what a detection its part explains adds to "
+                                "a state's objective when correspondences are judged (times its score)")
     min_score: float = param(0.5, 0.0, 1.0, "", "ignore detections the classifier scores lower")
     max_candidates: int = param(4, 0, 16, "", "correspondences tried per frame, best first")
     border_px: int = param(2, 0, 20, "px", "ignore detections this near the image border, "

@@ -245,9 +245,13 @@ class Tracker:
             return Association(result.state, result.score, [], 0)
         t = time.perf_counter()
 
-        def climb(start: np.ndarray, anchor: Anchor) -> SearchResult:
+        def climb(start: np.ndarray, anchor: Anchor, backing: Objective) -> SearchResult:
             limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
-            return self._climb(lik, start, prior_fn, passes=ep.climb_passes, steps=search_steps(limb),
+
+            def prior(states: np.ndarray) -> np.ndarray:
+                return backing(states) + (prior_fn(states) if prior_fn is not None else 0.0)
+
+            return self._climb(lik, start, prior, passes=ep.climb_passes, steps=search_steps(limb),
                                limb_poses=False)
 
         out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
