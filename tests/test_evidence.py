@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tracker.association import associate
+from tracker.association import associate, support
 from tracker.body import DOFS, JOINT_NAMES, BodyModel, dof_index
 from tracker.detect import Detection
 from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate
@@ -169,3 +169,42 @@ def test_detections_at_the_image_border_are_ignored(model: BodyModel, raised_arm
     det = Detection("hand", tuple(float(v) for v in hand), 0.9, (40, 0), (0.0, -1.0), 1.0)
     out = associate(model, [det], estimate, start, scene.climb, EvidenceParams(border_px=0), size)
     assert out.outcomes[0].status == "accepted"  # the rule switched off
+
+
+def test_support_counts_each_explained_detection_once(model: BodyModel) -> None:
+    state = model.standing_state(position=(0.0, 0.1, 3.0))
+    left, right = anchors(model)["hand"]
+    hand = anchor_positions(model, state[None], left)[0]
+    params = EvidenceParams(support_nats=40.0)
+    on = support(model, [_detection("hand", hand, 0.9)], state[None], params)[0]
+    assert on == pytest.approx(36.0, abs=1e-6)
+    twice = [_detection("hand", hand, 0.9), _detection("hand", hand + 0.01, 0.8)]
+    assert support(model, twice, state[None], params)[0] == pytest.approx(on, abs=1e-6)
+    at_radius = support(model, [_detection("hand", hand + [0.1, 0.0, 0.0], 0.9)], state[None], params)[0]
+    assert at_radius == pytest.approx(36.0 * np.exp(-0.5), rel=0.01)
+    far = support(model, [_detection("hand", hand + [0.5, 0.0, 0.0], 0.9)], state[None], params)[0]
+    assert far < 0.2
+    assert support(model, twice, state[None], EvidenceParams(support_nats=0.0))[0] == 0.0
+
+
+def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:
+    """With a depth objective that cannot tell the arm's poses apart, a true detection is kept
+    only because of its support, and its score stays the depth objective alone."""
+    from tracker.search import SearchResult
+
+    estimate = model.standing_state(position=(0.0, 0.1, 3.0))
+    truth = estimate.copy()
+    truth[dof_index("l_shoulder.rz")] = 1.3
+    hand = anchor_positions(model, truth[None], anchors(model)["hand"][0])[0]
+
+    def flat_climb(start, anchor, backing):
+        return SearchResult(start, -100.0 + float(backing(start[None])[0]), [-100.0], 1)
+
+    det = [_detection("hand", hand)]
+    out = associate(model, det, estimate, -100.0, flat_climb, EvidenceParams())
+    assert out.outcomes[0].status == "accepted" and out.outcomes[0].part == "l_hand"
+    assert out.score == pytest.approx(-100.0)
+    moved = np.linalg.norm(anchor_positions(model, out.state[None], anchors(model)["hand"][0])[0] - hand)
+    assert moved < 0.03
+    out = associate(model, det, estimate, -100.0, flat_climb, EvidenceParams(support_nats=0.0))
+    assert out.outcomes[0].status == "rejected" and np.array_equal(out.state, estimate)

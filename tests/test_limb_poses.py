@@ -89,14 +89,20 @@ def test_an_automatic_start_finds_an_arm_held_forward_with_the_forearm_up(tmp_pa
     assert errors[0][wrist] > 0.3
 
 
-def track_without_start_restarts(path: Path, search: dict) -> list[np.ndarray]:
+def track_without_start_restarts(path: Path, search: dict,
+                                 velocities: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """Joints of every frame of the recording at `path`, model-based, with the given search
-    parameters and a start that climbs no limb again (so it misses a raised forearm)."""
+    parameters and a start that climbs no limb again (so it misses a raised forearm); the
+    tracker's velocity after each frame is appended to `velocities` if given."""
     recording = load_recording(path)
     params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
                                       "search": search, "evidence": {"use": False}})  # fmt: skip
     tracker = Tracker(params)
-    joints = [tracker.step(recording.frame(i)).joints for i in range(len(recording))]
+    joints = []
+    for i in range(len(recording)):
+        joints.append(tracker.step(recording.frame(i)).joints)
+        if velocities is not None:
+            velocities.append(tracker.velocity.copy())
     tracker.close()
     return joints
 

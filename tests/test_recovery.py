@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from tests.test_limb_poses import raised_arm_recording, track_without_start_restarts
-from tracker.body import JOINT_NAMES, BodyModel
+from tracker.body import DOF_NAMES, JOINT_NAMES, BodyModel
 from tracker.limb_poses import RESTART_JOINTS
 from tracker.recovery import limb_grids, recovery_candidates, unexplained_patch
 
@@ -65,11 +65,15 @@ def test_the_grid_poses_nearest_a_limbs_points_put_that_limb_there() -> None:
 def test_tracking_finds_a_forearm_again_that_the_start_left_wrong(tmp_path: Path) -> None:
     gt = raised_arm_recording(tmp_path / "raised.npz", frames=3)
     wrist = JOINT_NAMES.index("right_wrist")
-    errors = {}
+    errors, velocities = {}, []
     for px in (30, 0):
-        joints = track_without_start_restarts(tmp_path / "raised.npz", {"recover_px": px})
+        joints = track_without_start_restarts(tmp_path / "raised.npz", {"recover_px": px},
+                                              velocities if px else None)  # fmt: skip
         errors[px] = [np.linalg.norm(j - gt, axis=1) for j in joints]
     assert errors[30][0][wrist] > 0.3  # the start without restarts misses it
     assert errors[30][1].max() < 0.1  # found on the next frame
     assert errors[30][2].max() < 0.06  # every joint, a frame later
     assert min(e[wrist] for e in errors[0]) > 0.3
+    # The forearm's jump onto the patch was a find, not a motion: no velocity to carry it on.
+    elbow = [i for i, name in enumerate(DOF_NAMES) if name.startswith("r_elbow")]
+    assert elbow and not velocities[1][elbow].any()

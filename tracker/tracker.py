@@ -150,7 +150,7 @@ class Tracker:
         t1 = time.perf_counter()
         if self.state is None:
             result, prior_fn = self._start(pre, lik), None
-            status = "started"
+            tracked, status = result.state, "started"
         else:
             prev, vel = self.state, self.velocity
             dyn = self.params.dynamics
@@ -159,6 +159,7 @@ class Tracker:
                 return log_prior(states, prev, vel, dyn)
 
             result = self._climb(lik, predict(prev, vel, dyn), prior_fn)
+            tracked = result.state
             every = self.params.search.restart_every
             if every and frame.index % every == 0:
                 limb = (frame.index // every) % len(RESTART_LIBRARY)
@@ -180,6 +181,9 @@ class Tracker:
         unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
         if self.state is not None:
             self.velocity = wrap_yaw(best - self.state)
+            # A limb a restart, the recovery or a detection put elsewhere was found, not followed:
+            # its jump is no motion to carry on into the next frame, where it would fling it on.
+            self.velocity[np.abs(wrap_yaw(best - tracked)) > 1e-6] = 0.0
         self.state = best
         if unexplained > self.params.init.lost_fraction:
             self.lost_count += 1
