@@ -176,15 +176,15 @@ def test_support_counts_each_explained_detection_once(model: BodyModel) -> None:
     left, right = anchors(model)["hand"]
     hand = anchor_positions(model, state[None], left)[0]
     params = EvidenceParams(support_nats=40.0)
-    on = support(model, [_detection("hand", hand, 0.9)], state[None], params)[0]
+    on = support(model, [_detection("hand", hand, 0.9)], params)(state[None])[0]
     assert on == pytest.approx(36.0, abs=1e-6)
     twice = [_detection("hand", hand, 0.9), _detection("hand", hand + 0.01, 0.8)]
-    assert support(model, twice, state[None], params)[0] == pytest.approx(on, abs=1e-6)
-    at_radius = support(model, [_detection("hand", hand + [0.1, 0.0, 0.0], 0.9)], state[None], params)[0]
+    assert support(model, twice, params)(state[None])[0] == pytest.approx(on, abs=1e-6)
+    at_radius = support(model, [_detection("hand", hand + [0.1, 0.0, 0.0], 0.9)], params)(state[None])[0]
     assert at_radius == pytest.approx(36.0 * np.exp(-0.5), rel=0.01)
-    far = support(model, [_detection("hand", hand + [0.5, 0.0, 0.0], 0.9)], state[None], params)[0]
+    far = support(model, [_detection("hand", hand + [0.5, 0.0, 0.0], 0.9)], params)(state[None])[0]
     assert far < 0.2
-    assert support(model, twice, state[None], EvidenceParams(support_nats=0.0))[0] == 0.0
+    assert support(model, twice, EvidenceParams(support_nats=0.0))(state[None])[0] == 0.0
 
 
 def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:

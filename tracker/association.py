@@ -7,7 +7,7 @@ propagation, hill-climbed from there, and kept only if the full objective beats 
 (by a margin, so that noise-level gains do not move limbs),
 so a false detection (on the floor, on the torso) costs a few hypotheses and changes nothing.
 
-The objective states are judged by is the depth one plus the detections' support: each detection
+States are judged by the depth objective plus the detections' support: each detection
 its part explains (within the pruning radius, Gaussian falloff) adds `support_nats` times its
 score. Where the depth cannot tell two poses apart (an arm behind the torso seen from the side
 scores the same in front of it) the detection decides; a false one never outweighs the pixels a
@@ -23,7 +23,7 @@ import numpy as np
 
 from tracker.body import BodyModel
 from tracker.detect import Detection
-from tracker.evidence import Anchor, anchor_positions, anchors, propagate
+from tracker.evidence import Anchor, anchor_group_positions, anchor_positions, anchors, propagate
 from tracker.params import EvidenceParams
 from tracker.search import Objective, SearchResult
 
@@ -100,9 +100,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
         else:
             outcomes.append(DetectionOutcome(det, "pending", anchor.name, dist))
 
-    def backing(states: np.ndarray) -> np.ndarray:
-        return support(model, judged, states, params)
-
+    backing = support(model, judged, params)
     best_support = float(backing(best[None])[0])
     budget = params.max_candidates
     for out in sorted((o for o in outcomes if o.status == "pending"), key=lambda o: -o.detection.score):
@@ -135,25 +133,32 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
     return Association(best, best_score, outcomes, hypotheses)
 
 
-def support(model: BodyModel, detections: list[Detection], states: np.ndarray,
-            params: EvidenceParams) -> np.ndarray:
-    """How much the detections back each of N states (nats, (N,)): every anchor adds
-    `support_nats` x score x exp(-d^2 / 2 r^2) of the detection of its label that backs it most,
-    r its pruning radius; so two hand detections on one hand count once."""
-    total = np.zeros(len(states))
-    if not params.support_nats or not detections:
-        return total
-    for label, group in anchors(model).items():
+def support(model: BodyModel, detections: list[Detection], params: EvidenceParams) -> Objective:
+    """How much the detections back each of N states (nats, (N,)), as an objective to add: every
+    anchor adds `support_nats` x score x exp(-d^2 / 2 r^2) of the detection of its label that
+    backs it most, r its pruning radius; so two hand detections on one hand count once."""
+    by_label = anchors(model)
+    labels = sorted({d.label for d in detections}) if params.support_nats else []
+    group = [a for label in labels for a in by_label[label]]
+    of_label = {}
+    for label in labels:
         dets = [d for d in detections if d.label == label]
-        if not dets:
-            continue
-        where = np.array([d.position for d in dets])  # K x 3
-        weight = params.support_nats * np.array([d.score for d in dets])
-        r = _radius(dets[0], params)
-        for a in group:
-            d2 = ((anchor_positions(model, states, a)[:, None] - where[None]) ** 2).sum(-1)  # N x K
+        of_label[label] = (np.array([d.position for d in dets]),  # K x 3
+                           params.support_nats * np.array([d.score for d in dets]),
+                           _radius(dets[0], params))  # fmt: skip
+
+    def backing(states: np.ndarray) -> np.ndarray:
+        total = np.zeros(len(states))
+        if not group:
+            return total
+        seen = anchor_group_positions(model, states, group)  # N x A x 3
+        for j, anchor in enumerate(group):
+            where, weight, r = of_label[anchor.label]
+            d2 = ((seen[:, j, None] - where[None]) ** 2).sum(-1)  # N x K
             total += (weight * np.exp(-0.5 * d2 / r**2)).max(axis=1)
-    return total
+        return total
+
+    return backing
 
 
 def _radius(det: Detection, params: EvidenceParams) -> float:

@@ -57,8 +57,14 @@ def anchors(model: BodyModel) -> dict[str, list[Anchor]]:
 def anchor_positions(model: BodyModel, states: np.ndarray, anchor: Anchor) -> np.ndarray:
     """Where the sensor would see the anchor for N states -> (N, 3), camera frame: the anchor
     moved towards the camera by its surface offset."""
-    p = model.points_on_parts(states, np.array([anchor.part]), anchor.rest[None])[:, 0]
-    return p - anchor.surface_m * p / np.linalg.norm(p, axis=1, keepdims=True)
+    return anchor_group_positions(model, states, [anchor])[:, 0]
+
+
+def anchor_group_positions(model: BodyModel, states: np.ndarray, group: list[Anchor]) -> np.ndarray:
+    """`anchor_positions` of several anchors at once -> (N, A, 3): the body posed once."""
+    p = model.points_on_parts(states, np.array([a.part for a in group]), np.array([a.rest for a in group]))
+    surface = np.array([a.surface_m for a in group])[None, :, None]
+    return p - surface * p / np.linalg.norm(p, axis=-1, keepdims=True)
 
 
 def chain_dofs(part: int) -> list[int]:
