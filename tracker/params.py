@@ -62,6 +62,8 @@ class SearchParams:
     max_passes: int = param(3, 1, 10, "", "passes over the chain per frame")
     pass_shrink: float = param(0.7, 0.2, 1.0, "", "grid width of each pass relative to the last")
     limb_poses: bool = param(True, help="try canonical arm and leg poses before climbing")
+    end_reach_m: float = param(0.12, 0.0, 0.5, "m", "half-width of the coarse grid that moves a hand "
+                               "or foot (the whole limb at once) along each axis while tracking; 0 = none")
     restart_every: int = param(0, 0, 100, "frames", "every this many frames climb one limb (in turn) "
                                "again from each of its spread canonical poses; 0 = never")
     recover_px: int = param(30, 0, 2000, "px", "climb limbs again from the canonical poses through "

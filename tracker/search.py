@@ -105,12 +105,15 @@ def hill_climb(
     limb_poses: bool = True,
     steps: list[list[Move]] | None = None,
     moving_objective: MovingObjective | None = None,
+    extra_steps: Callable[[np.ndarray], list[list[Move]]] | None = None,
 ) -> SearchResult:
     """Maximise `objective` from `start` by coordinate-wise grid search, inside joint limits.
 
     Each pass after the first narrows the grids by `pass_shrink`, so later passes refine.
     With `limb_poses`, canonical whole-limb poses are tried first (see tracker.limb_poses). Given a
     `moving_objective`, each step's batch is scored with it (the same numbers, cheaper).
+    `extra_steps` gives, from the best state at the start of each pass, moves that depend on the
+    pose (see tracker.end_moves); they follow the fixed steps.
     """
     steps = search_steps() if steps is None else steps
     half = np.array([coarse_trans if d.kind == "t" else coarse_rot for d in DOFS])
@@ -135,7 +138,10 @@ def hill_climb(
     for n_pass in range(max_passes):
         before = best_score
         narrowing = pass_shrink**n_pass
-        for step, parts in zip(steps, step_parts, strict=True):
+        extra = extra_steps(best) if extra_steps is not None else []
+        pass_steps = list(zip(steps, step_parts, strict=True))
+        pass_steps += [(step, moving_parts([m.direction for m in step])) for step in extra]
+        for step, parts in pass_steps:
             for points, scale in ((coarse_points, 1.0), (fine_points, fine_fraction)):
                 if points == 0 or result.hypotheses >= max_hypotheses:
                     continue

@@ -20,6 +20,7 @@ from tracker.body import DOFS, JOINT_NAMES, N_DOF, PARENTS, BodyModel, descendan
 from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
+from tracker.end_moves import end_steps
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
@@ -92,6 +93,7 @@ class Tracker:
         self.previous: Preprocessed | None = None
         self.lost_count = 0
         self._grids: tuple[BodyModel, list[LimbGrid]] | None = None  # recovery's, for this body
+        self._starting = False  # inside the automatic start, whose climbs move single joints
 
     @classmethod
     def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
@@ -281,9 +283,15 @@ class Tracker:
                limb_poses: bool | None = None) -> SearchResult:
         """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
         number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
-        own steps (one limb)."""
+        own steps (one limb). While tracking, the moves of hands and feet (tracker.end_moves)
+        join the single joints' when `search.end_reach_m` allows them; not in the start (see
+        `_start`)."""
         s = self.params.search
         model = self.model
+        climbed = {m.dof for step in (search_steps() if steps is None else steps) for m in step}
+
+        def moves_of_ends(state: np.ndarray) -> list[list[Move]]:
+            return end_steps(model, state, climbed, s.end_reach_m / s.coarse_rot_rad)
 
         def objective(states: np.ndarray) -> np.ndarray:
             score = lik.log_likelihood(model.skin_matrices(states))
@@ -309,6 +317,7 @@ class Tracker:
             limb_poses=s.limb_poses if limb_poses is None else limb_poses,
             steps=steps,
             moving_objective=moving_objective if self.params.draw_moving_only else None,
+            extra_steps=moves_of_ends if s.end_reach_m > 0 and not self._starting else None,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:

@@ -1,0 +1,66 @@
+"""Moves of a limb's end: the wrist or ankle pushed along the camera's axes, and the elbow or
+knee swung about the line from shoulder to wrist (hip to ankle) with the end held.
+
+Coordinate-wise climbing turns one joint at a time. A hand or foot a few centimetres off its
+pixels needs the shoulder's (hip's) three angles and the elbow (knee) to change together: no
+single angle helps, so the climb stops short, and the pixels of a thin limb are lost. These
+moves are those joint changes, from the Jacobian of the end's position at the current pose
+(the least joint change that moves the end by a given step), one per limb in each step, so the
+limbs' moves share batches as the single joints' do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.body import DOF_NAMES, JOINT_NAMES, BodyModel
+from tracker.search import Move
+
+
+def _limb(side: str, top: str, mid: str, end: str) -> tuple[list[int], int, int]:
+    """A limb's freedoms that move its end (the top joint's three angles and the middle joint's
+    flexion), its middle joint and its end joint."""
+    long = {"l": "left", "r": "right"}[side]
+    dofs = [DOF_NAMES.index(f"{side}_{top}.{a}") for a in ("rx", "ry", "rz")]
+    return (dofs + [DOF_NAMES.index(f"{side}_{mid}.flex")], JOINT_NAMES.index(f"{long}_{mid}"),
+            JOINT_NAMES.index(f"{long}_{end}"))  # fmt: skip
+
+
+_LIMBS = tuple(_limb(side, *names) for names in (("shoulder", "elbow", "wrist"), ("hip", "knee", "ankle"))
+               for side in ("l", "r"))  # fmt: skip
+_EPS = 1e-4  # radians, for the numerical Jacobian
+_DAMPING = 1e-4  # m^2: keeps the least-change solve finite when the limb is straight
+
+
+def end_steps(model: BodyModel, state: np.ndarray, dofs: set[int], per_unit_m: float) -> list[list[Move]]:
+    """Four steps (end along x, y, z; the middle joint's swing), each with one move per limb whose
+    freedoms are all in `dofs`. A move's unit moves the end (or the middle joint) by
+    `per_unit_m` metres, so a grid that spans +-h on an angle spans +-h x per_unit_m there."""
+    limbs = [limb for limb in _LIMBS if set(limb[0]) <= dofs]
+    if not limbs:
+        return []
+    columns = [d for limb_dofs, _, _ in limbs for d in limb_dofs]
+    batch = np.repeat(state[None], len(columns) + 1, axis=0)
+    batch[np.arange(1, len(columns) + 1), columns] += _EPS
+    joints = model.joints(batch)
+    steps: list[list[Move]] = [[] for _ in range(4)]
+    first = 1
+    for limb_dofs, mid, end in limbs:
+        rows = slice(first, first + len(limb_dofs))
+        first += len(limb_dofs)
+        j_end = ((joints[rows, end] - joints[0, end]) / _EPS).T  # 3 x k
+        j_mid = ((joints[rows, mid] - joints[0, mid]) / _EPS).T
+        least = j_end.T @ np.linalg.inv(j_end @ j_end.T + _DAMPING * np.eye(3))  # k x 3
+        for axis in range(3):
+            steps[axis].append(Move(limb_dofs[0], _direction(state, limb_dofs, least[:, axis] * per_unit_m)))
+        swing = np.linalg.svd(j_end)[2][-1]  # joint change that leaves the end where it is
+        reach = float(np.linalg.norm(j_mid @ swing))
+        if reach > 1e-3:
+            steps[3].append(Move(limb_dofs[0], _direction(state, limb_dofs, swing * per_unit_m / reach)))
+    return [step for step in steps if step]
+
+
+def _direction(state: np.ndarray, dofs: list[int], values: np.ndarray) -> np.ndarray:
+    v = np.zeros(len(state))
+    v[dofs] = values
+    return v
