@@ -325,7 +325,20 @@ class Tracker:
         body size its measured height implies, climb; climb the best standing and the crouch
         again (whole-limb poses tried with the trunk in place), then each limb from canonical
         poses spread over where it can be; keep the better and, the first time, fit overall scale
-        and limb lengths."""
+        and limb lengths.
+
+        Its climbs turn single joints only: with the hands' and feet's moves as well, the start on
+        `mb_12_03_walk` chose a body 5% smaller, with legs 10% shorter, that fitted its first
+        frame by 32 nats better, and the ankles stayed 12-14 cm off for the whole recording
+        (P@10cm 0.863, against 0.991).
+        """
+        self._starting = True
+        try:
+            return self._start_climbs(pre, lik)
+        finally:
+            self._starting = False
+
+    def _start_climbs(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
         best: SearchResult | None = None
         best_model = self.model
         for crouching, yaws in ((False, (-30.0, 0.0, 30.0)), (True, (0.0,))):
