@@ -10,7 +10,10 @@ import numpy as np
 from tests.test_limb_poses import raised_arm_recording, track_without_start_restarts
 from tracker.body import DOF_NAMES, JOINT_NAMES, BodyModel
 from tracker.limb_poses import RESTART_JOINTS
+from tracker.params import TrackerParams
+from tracker.recording import load_recording
 from tracker.recovery import limb_grids, recovery_candidates, unexplained_patch
+from tracker.tracker import Tracker
 
 T = 0.1
 
@@ -77,3 +80,18 @@ def test_tracking_finds_a_forearm_again_that_the_start_left_wrong(tmp_path: Path
     # The forearm's jump onto the patch was a find, not a motion: no velocity to carry it on.
     elbow = [i for i, name in enumerate(DOF_NAMES) if name.startswith("r_elbow")]
     assert elbow and not velocities[1][elbow].any()
+
+
+def test_the_recovery_works_on_a_half_resolution_likelihood(tmp_path: Path) -> None:
+    """The patch is looked for in the likelihood's image, however `likelihood.downsample` sizes it
+    (it was compared with the sensor's image, and tracking stopped with an error)."""
+    gt = raised_arm_recording(tmp_path / "raised.npz", frames=2)
+    recording = load_recording(tmp_path / "raised.npz")
+    params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0},
+                                      "likelihood": {"downsample": 2},
+                                      "evidence": {"use": False}})  # fmt: skip
+    tracker = Tracker(params)
+    errors = [np.linalg.norm(tracker.step(recording.frame(i)).joints - gt, axis=1) for i in range(2)]
+    tracker.close()
+    wrist = JOINT_NAMES.index("right_wrist")
+    assert max(e[wrist] for e in errors) < 0.1

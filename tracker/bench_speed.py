@@ -40,6 +40,7 @@ CONFIGS: dict[str, dict] = {
     "combined, 1,500-triangle mesh": {"likelihood": {"mesh_faces": 1500}},
     "combined, 2 passes": {"search": {"max_passes": 2}},
     "combined, half-resolution likelihood": {"likelihood": {"downsample": 2}},
+    "combined, no end moves": {"search": {"end_reach_m": 0.0}},
 }
 SIZES = ((176, 144), (320, 240), (640, 480))
 TRIANGLES = (1000, 1500, 3000, 6000, 12000)

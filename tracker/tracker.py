@@ -166,7 +166,7 @@ class Tracker:
             if every and frame.index % every == 0:
                 limb = (frame.index // every) % len(RESTART_LIBRARY)
                 result = self._restart_limbs(lik, result, None, prior_fn, [limb])
-            result = self._recover(lik, result, pre, frame, prior_fn)
+            result = self._recover(lik, result, prior_fn)
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
@@ -392,24 +392,26 @@ class Tracker:
             best = self._climb_limb_poses(lik, best, k, dofs, poses, prior_fn)
         return best
 
-    def _recover(self, lik: DepthLikelihood, best: SearchResult, pre: Preprocessed, frame: Frame,
-                 prior_fn: Objective) -> SearchResult:  # fmt: skip
+    def _recover(self, lik: DepthLikelihood, best: SearchResult, prior_fn: Objective) -> SearchResult:
         """Where the climbed pose leaves a patch of the subject unexplained, climb the limbs
-        again from the canonical poses that pass through it (see tracker.recovery)."""
+        again from the canonical poses that pass through it (see tracker.recovery). The patch is
+        found at the likelihood's resolution (`likelihood.downsample`), `recover_px` counted at
+        the sensor's."""
         sp = self.params.search
         if not sp.recover_px:
             return best
         _, residual = lik.residual(self.model.skin_matrices(best.state[None])[0])
-        patch = unexplained_patch(residual, pre.subject_depth, self.params.likelihood.truncation_m,
-                                  sp.recover_px)  # fmt: skip
+        k = self.params.likelihood.downsample
+        patch = unexplained_patch(residual, lik.subject, self.params.likelihood.truncation_m,
+                                  max(1, sp.recover_px // (k * k)))  # fmt: skip
         if patch is None:
             return best
         if self._grids is None or self._grids[0] is not self.model:
             self._grids = (self.model, limb_grids(self.model))
-        for k, dofs, poses in recovery_candidates(self.model, self._grids[1], best.state, patch,
-                                                  pre.subject_depth, frame.intrinsics,
-                                                  sp.recover_poses):  # fmt: skip
-            best = self._climb_limb_poses(lik, best, k, dofs, poses, prior_fn)
+        for limb, dofs, poses in recovery_candidates(self.model, self._grids[1], best.state, patch,
+                                                     lik.subject, lik.intrinsics,
+                                                     sp.recover_poses):  # fmt: skip
+            best = self._climb_limb_poses(lik, best, limb, dofs, poses, prior_fn)
         return best
 
     @staticmethod
