@@ -288,7 +288,7 @@ class Tracker:
         `_start`)."""
         s = self.params.search
         model = self.model
-        climbed = {m.dof for step in (search_steps() if steps is None else steps) for m in step}
+        climbed = set(range(N_DOF)) if steps is None else {m.dof for step in steps for m in step}
 
         def moves_of_ends(state: np.ndarray) -> list[list[Move]]:
             return end_steps(model, state, climbed, s.end_reach_m / s.coarse_rot_rad)
