@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import resource
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +30,7 @@ from tracker.params import TrackerParams
 from tracker.recording import Recording, load_recording
 from tracker.render import Camera, ErrorModel
 from tracker.render_gl import GLDepthRenderer
+from tracker.render_pool import PooledRenderer
 from tracker.track import STAGES, track_recording
 
 CONFIGS: dict[str, dict] = {
@@ -41,6 +43,7 @@ CONFIGS: dict[str, dict] = {
     "combined, 2 passes": {"search": {"max_passes": 2}},
     "combined, half-resolution likelihood": {"likelihood": {"downsample": 2}},
     "combined, no end moves": {"search": {"end_reach_m": 0.0}},
+    "combined, one render process": {"render_processes": 1},
 }
 SIZES = ((176, 144), (320, 240), (640, 480))
 TRIANGLES = (1000, 1500, 3000, 6000, 12000)
@@ -49,18 +52,21 @@ TRIANGLES = (1000, 1500, 3000, 6000, 12000)
 class _Bench:
     """A standing body at 3 m, one renderer per variant, and pools of perturbed poses."""
 
-    def __init__(self, camera: Camera, faces: int | None = None, batch: int = 256) -> None:
+    def __init__(self, camera: Camera, faces: int | None = None, batch: int = 256,
+                 pooled: bool = False) -> None:
         self.body = BodyModel(tracking_faces=faces)
         self.base = self.body.standing_state((0.0, 0.0, 3.0))
         self.rng = np.random.default_rng(0)
         observed = self.base.copy()
         observed[6:] += self.rng.normal(0.0, 0.05, len(observed) - 6)
-        self.renderers = {}
-        for crop in (False, True):
-            r = GLDepthRenderer(camera, ErrorModel(truncation_m=0.1), batch=batch, crop=crop)
+        self.renderers: dict[tuple[bool, int], GLDepthRenderer | PooledRenderer] = {}
+        model = ErrorModel(truncation_m=0.1)
+        for crop, processes in ((False, 1), (True, 1)) + (((True, 2),) if pooled else ()):
+            r = (GLDepthRenderer(camera, model, batch=batch, crop=crop) if processes == 1
+                 else PooledRenderer(camera, model, batch=batch, crop=crop, processes=processes))
             r.set_mesh(self.body.tracking_mesh)
             r.set_observation(r.render_depth(self.body.skin_matrices(observed[None]))[0])
-            self.renderers[crop] = r
+            self.renderers[crop, processes] = r
         self.base_skin = self.body.skin_matrices(self.base[None])[0]
 
     def pool(self, parts: frozenset[int]) -> np.ndarray:
@@ -70,9 +76,10 @@ class _Bench:
         states[:, dofs] += self.rng.normal(0.0, 0.3, (1024, len(dofs)))
         return self.body.skin_matrices(states).astype(np.float32)
 
-    def scorer(self, parts: frozenset[int] | None, crop: bool) -> Callable[[np.ndarray], np.ndarray]:
+    def scorer(self, parts: frozenset[int] | None, crop: bool,
+               processes: int = 1) -> Callable[[np.ndarray], np.ndarray]:
         """errors of the whole body (parts None) or of moves of these parts only."""
-        r = self.renderers[crop]
+        r = self.renderers[crop, processes]
         if parts is None:
             return r.errors
         return lambda m: r.errors_moving(m, self.base_skin, parts)
@@ -101,16 +108,17 @@ def _moves() -> dict[str, frozenset[int] | None]:
 
 def renderer_rates(seconds: float = 4.0, batch: int = 48) -> list[dict]:
     """Hypotheses/s of each renderer variant at 176 x 144 against the naive baseline."""
-    bench = _Bench(_camera(176, 144))
+    bench = _Bench(_camera(176, 144), pooled=True)
     whole = bench.pool(frozenset(range(bench.body.n_parts)))
     names = ["naive (one at a time, whole body, whole image)"]
-    cases = [(bench.renderers[False].errors_naive, whole, 1)]
+    cases = [(bench.renderers[False, 1].errors_naive, whole, 1)]
     for move, parts in _moves().items():
         pool = whole if parts is None else bench.pool(parts)
         drawn = "whole body" if parts is None else f"only the {move} drawn"
-        for crop in (False, True):
-            names.append(f"batch {batch}, {drawn}, " + ("cropped tiles" if crop else "whole image"))
-            cases.append((bench.scorer(parts, crop), pool, batch))
+        for crop, processes in ((False, 1), (True, 1), (True, 2)):
+            names.append(f"batch {batch}, {drawn}, " + ("cropped tiles" if crop else "whole image")
+                         + (f", {processes} processes" if processes > 1 else ""))
+            cases.append((bench.scorer(parts, crop, processes), pool, batch))
     best = _take_turns(cases, seconds)
     bench.close()
     return [{"variant": name, "batch": n, "hypotheses_per_s": round(float(b), 1),
@@ -157,9 +165,9 @@ def tracker_rates(recordings: dict[str, Recording], params: TrackerParams,
     for name, change in configs.items():
         p = TrackerParams.from_dict(_merged(base, change))
         for rec_name, rec in recordings.items():
-            wall, cpu = time.perf_counter(), time.process_time()
+            wall, cpu = time.perf_counter(), _cpu_seconds()
             result = track_recording(rec, p)
-            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+            wall, cpu = time.perf_counter() - wall, _cpu_seconds() - cpu
             m = evaluate(result, rec)
             steady = slice(1, None)  # the first frame is the automatic start
             hyp = result.extras["hypotheses"][steady]
@@ -178,6 +186,12 @@ def tracker_rates(recordings: dict[str, Recording], params: TrackerParams,
                   f"CPU s/frame  {row['hypotheses_per_frame']:6.0f} hyp/frame  P@10cm {row['p_at_10cm']:.3f}",
                   flush=True)
     return rows
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished render helpers (the tracker closes them)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
 
 
 def _merged(base: dict, change: dict) -> dict:

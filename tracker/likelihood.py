@@ -21,7 +21,7 @@ class DepthLikelihood:
     """Scores batches of poses against one frame's subject depth, on the chosen renderer."""
 
     def __init__(self, intrinsics: Intrinsics, params: LikelihoodParams, backend: str = "gl",
-                 batch: int = 256) -> None:
+                 batch: int = 256, processes: int = 1) -> None:
         self.params = params
         k = params.downsample
         self.intrinsics = intrinsics.scaled(1.0 / k) if k > 1 else intrinsics
@@ -30,7 +30,7 @@ class DepthLikelihood:
         self.error_model = ErrorModel(truncation_m=params.truncation_m, window=params.window,
                                       contact_m=params.contact_m)
         self.renderer: DepthRenderer = make_renderer(self.camera, self.error_model, backend, batch,
-                                                     crop=params.crop)
+                                                     crop=params.crop, processes=processes)
         self.subject_pixels = 0
         self.evaluated = 0
 

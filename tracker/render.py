@@ -192,12 +192,18 @@ def make_renderer(
     backend: Literal["gl", "ref"] = "gl",
     batch: int = 256,
     crop: bool = True,
+    processes: int = 1,
 ) -> DepthRenderer:
     """The renderer for `backend`: "gl" (fast; raises OpenGLUnavailable without EGL) or "ref".
 
     `batch` is how many hypotheses the GL renderer draws per pass (tiles of one atlas); with
-    `crop` its tiles hold only the pixels a batch can change.
+    `crop` its tiles hold only the pixels a batch can change. With `processes` > 1 each batch is
+    shared out among that many GL renderers, one per process (see tracker.render_pool).
     """
+    if backend == "gl" and processes > 1:
+        from tracker.render_pool import PooledRenderer
+
+        return PooledRenderer(camera, error_model, batch=batch, crop=crop, processes=processes)
     if backend == "gl":
         from tracker.render_gl import GLDepthRenderer
 

@@ -114,6 +114,7 @@ class Tracker:
         if self.likelihood is not None and (
             old.likelihood != params.likelihood or old.renderer != params.renderer
             or old.render_batch != params.render_batch
+            or old.render_processes != params.render_processes
         ):
             self.likelihood.close()
             self.likelihood = None
@@ -273,7 +274,8 @@ class Tracker:
             self.close()
         if self.likelihood is None:
             self.likelihood = DepthLikelihood(
-                intr, self.params.likelihood, self.params.renderer, self.params.render_batch
+                intr, self.params.likelihood, self.params.renderer, self.params.render_batch,
+                self.params.render_processes,
             )
             self.likelihood.set_mesh(self.model.tracking_mesh)
         return self.likelihood

@@ -1,0 +1,98 @@
+"""Batches shared out among GL renderers in helper processes: same scores, nothing lost."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from tracker.body import DOFS, BodyModel, descendants, dof_index
+from tracker.render import Camera, ErrorModel, make_renderer
+from tracker.render_gl import GLDepthRenderer
+from tracker.render_pool import PooledRenderer
+
+CAMERA = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)
+MODEL = ErrorModel(truncation_m=0.1, window=1)
+
+
+@pytest.fixture(scope="module")
+def body_scene() -> dict:
+    """The body at 3 m, what the camera saw of a nearby pose, and poses to score."""
+    body = BodyModel()
+    rng = np.random.default_rng(3)
+    base = body.standing_state((0.0, 0.0, 3.0))
+    seen = base.copy()
+    seen[6:] += rng.normal(0.0, 0.1, len(seen) - 6)
+    states = np.repeat(base[None], 9, axis=0)
+    states[:, 3:] += rng.normal(0.0, 0.15, (9, len(base) - 3))
+    arm = descendants(DOFS[dof_index("l_shoulder.rx")].part)
+    arm_dofs = [d for d, dof in enumerate(DOFS) if dof.part in arm]
+    arm_states = np.repeat(base[None], 7, axis=0)
+    arm_states[:, arm_dofs] += rng.normal(0.0, 0.3, (7, len(arm_dofs)))
+    with GLDepthRenderer(CAMERA, MODEL, batch=16) as r:
+        r.set_mesh(body.tracking_mesh)
+        observed = r.render_depth(body.skin_matrices(seen[None]))[0]
+        r.set_observation(observed)
+        single = {"whole": r.errors(body.skin_matrices(states))}
+        base_skin = body.skin_matrices(base[None])[0]
+        single["arm"] = r.errors_moving(body.skin_matrices(arm_states), base_skin, arm)
+    return {"body": body, "observed": observed, "states": states, "arm_states": arm_states,
+            "arm": arm, "base_skin": base_skin, "single": single}
+
+
+def _pooled(s: dict, processes: int = 2) -> PooledRenderer:
+    r = make_renderer(CAMERA, MODEL, "gl", batch=16, processes=processes)
+    assert isinstance(r, PooledRenderer)
+    r.set_mesh(s["body"].tracking_mesh)
+    r.set_observation(s["observed"])
+    return r
+
+
+def test_shared_batches_score_as_one_renderer_does(body_scene: dict) -> None:
+    s = body_scene
+    with _pooled(s, processes=3) as r:
+        whole = r.errors(s["body"].skin_matrices(s["states"]))
+        arm = r.errors_moving(s["body"].skin_matrices(s["arm_states"]), s["base_skin"], s["arm"])
+        assert r.helped == 6 + 4  # 9 = 3 + 3 + 3 and 7 = 3 + 2 + 2: two thirds went to helpers
+    # Sums over differently cut regions: equal to float32 rounding, far below one pixel's error.
+    np.testing.assert_allclose(whole, s["single"]["whole"], rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(arm, s["single"]["arm"], rtol=1e-5, atol=1e-3)
+    assert np.ptp(whole) > 1.0  # the poses really differ, so the comparison means something
+
+
+def test_a_single_pose_is_scored_here(body_scene: dict) -> None:
+    s = body_scene
+    with _pooled(s) as r:
+        one = r.errors(s["body"].skin_matrices(s["states"][:1]))
+        assert r.helped == 0
+    np.testing.assert_allclose(one, s["single"]["whole"][:1], rtol=1e-5, atol=1e-3)
+
+
+def test_a_helper_that_dies_loses_nothing(body_scene: dict, caplog: pytest.LogCaptureFixture) -> None:
+    s = body_scene
+    with _pooled(s) as r:
+        m = s["body"].skin_matrices(s["states"])
+        r.errors(m)
+        helper = r.helpers[0]
+        helper.process.kill()
+        helper.process.wait()
+        with caplog.at_level(logging.WARNING, logger="tracker.render_pool"):
+            after = r.errors(m)
+        assert "scored in this process" in caplog.text
+        assert r.live_helpers() == []
+        assert r.helped == 4  # only the first call's share
+        np.testing.assert_allclose(after, s["single"]["whole"], rtol=1e-5, atol=1e-3)
+
+
+def test_closing_stops_the_helper_processes(body_scene: dict) -> None:
+    r = _pooled(body_scene)
+    r.errors(body_scene["body"].skin_matrices(body_scene["states"]))
+    processes = [h.process for h in r.helpers]
+    r.close()
+    assert all(p.poll() is not None for p in processes)
+
+
+def test_one_process_is_the_plain_gl_renderer() -> None:
+    with make_renderer(CAMERA, MODEL, "gl", processes=1) as r:
+        assert isinstance(r, GLDepthRenderer)
