@@ -105,10 +105,15 @@ def _renderer(
 
 
 def _assert_same_depth(want: np.ndarray, got: np.ndarray, min_overlap: int) -> None:
-    """Within 1 mm where both see the mesh; under 1% of its pixels seen by only one (edges)."""
+    """Within 2 mm where both see the mesh; under 1% of its pixels seen by only one (edges).
+
+    The GL renderer puts vertices on the rasteriser's 1/256-pixel grid (see render_gl), which
+    moves the depth of a surface seen edge-on by up to ~1.3 mm at a pixel against exact
+    positions; elsewhere the two agree to ~0.05 mm."""
     both = (want > 0) & (got > 0)
     assert both.sum() >= min_overlap
-    assert np.abs(want - got)[both].max() < 1e-3
+    assert np.abs(want - got)[both].max() < 2e-3
+    assert np.median(np.abs(want - got)[both]) < 1e-4
     assert ((want > 0) ^ (got > 0)).sum() < 0.01 * ((want > 0) | (got > 0)).sum()
 
 
@@ -364,3 +369,20 @@ def test_cropped_tiles_score_like_whole_images(window: int) -> None:
     assert 0 < region.w * region.h < 0.5 * CAMERA.width * CAMERA.height  # a real crop
     cropped.close()
     whole.close()
+
+
+@pytest.mark.parametrize("crop", [False, True])
+def test_a_pose_scores_the_same_in_every_tile(crop: bool) -> None:
+    """Where a hypothesis lands in the atlas must not change its score: before vertices were
+    put on a fixed sub-pixel grid, one tile in six or so gained or lost a silhouette pixel
+    (a whole truncated error, 5 nats at the default scale) from rounding alone."""
+    body = BodyModel()
+    camera = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)
+    for distance in (2.2, 3.0):
+        m = body.skin_matrices(np.repeat(body.standing_state((0.0, 0.0, distance))[None], 40, axis=0))
+        with make_renderer(camera, MODEL, "gl", batch=256, crop=crop) as r:
+            r.set_mesh(body.tracking_mesh)
+            r.set_observation(r.render_depth(m[:1])[0])
+            errors = r.errors(m)
+        # Depth quantisation leaves ~0.003 m between tiles; one pixel would add 0.1.
+        assert np.ptp(errors) < 0.01, (distance, np.round(errors, 3))

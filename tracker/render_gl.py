@@ -46,9 +46,11 @@ BLOCK = 8  # pixels per side summed by one error-pass fragment; 4 and 16 measure
 
 _DEPTH_VS = """
 #version 330
+#define SNAP 256.0
 uniform sampler2D bones;   // texel (3 b + r, h): row r of bone b's skinning matrix, hypothesis h
 uniform vec2 focal;        // fx, fy
 uniform vec2 centre;       // cx + 0.5, cy + 0.5: window coordinates of the optical axis
+uniform vec2 region_start; // where the image region each tile holds starts, pixels
 uniform vec2 image_size;   // W, H
 uniform vec2 tile_size;    // padded tile size, pixels
 uniform int tile_cols;
@@ -73,8 +75,19 @@ void main() {
     vec4 p = vec4(in_position, 1.0);
     vec3 x = vec3(dot(r0, p), dot(r1, p), dot(r2, p));
     vec2 origin = vec2(h % tile_cols, h / tile_cols) * tile_size;
-    // Window position origin + centre + focal * x.xy / z, in clip coordinates (times w = z).
-    vec2 xy = (2.0 * (origin + centre) / atlas_size - 1.0) * x.z + 2.0 * focal / atlas_size * x.xy;
+    // Window position origin - region_start + centre + focal * x.xy / z, in clip coordinates
+    // (times w = z). In front of the camera the image position is first rounded to the 1/256
+    // pixel grid the rasteriser rounds to, so that float error from the tile's offset cannot
+    // tip the rasteriser's own rounding: a pose covers the same pixels in every tile, where
+    // without it one tile in six or so gained or lost a silhouette pixel.
+    vec2 xy;
+    if (x.z > 1e-4) {
+        vec2 image_px = (floor((centre + focal * x.xy / x.z) * SNAP + 0.5)) / SNAP;
+        xy = (2.0 * (origin - region_start + image_px) / atlas_size - 1.0) * x.z;
+    } else {
+        xy = (2.0 * (origin - region_start + centre) / atlas_size - 1.0) * x.z
+             + 2.0 * focal / atlas_size * x.xy;
+    }
     vec2 lo = (2.0 * origin / atlas_size - 1.0) * x.z;
     vec2 hi = (2.0 * (origin + image_size) / atlas_size - 1.0) * x.z;
     gl_Position = vec4(xy, clip_z.x * x.z + clip_z.y, x.z);
@@ -570,7 +583,8 @@ class GLDepthRenderer(DepthRenderer):
         """Point the depth program at `layout`'s tiles, each holding `region` of the image."""
         prog = self._depth_prog
         cam = self.camera
-        prog["centre"] = (cam.cx + 0.5 - region.x, cam.cy + 0.5 - region.y)
+        prog["centre"] = (cam.cx + 0.5, cam.cy + 0.5)
+        prog["region_start"] = (region.x, region.y)
         prog["image_size"] = (region.w, region.h)
         prog["tile_size"] = (layout.tile_w, layout.tile_h)
         prog["tile_cols"] = layout.cols

@@ -14,11 +14,13 @@ the pool goes on without it.
 from __future__ import annotations
 
 import logging
+import os
 import socket
 import subprocess
 import sys
 from collections.abc import Callable
 from multiprocessing.connection import Connection
+from pathlib import Path
 
 import numpy as np
 
@@ -35,9 +37,13 @@ class _Helper:
 
     def __init__(self, camera: Camera, error_model: ErrorModel, batch: int, crop: bool) -> None:
         ours, theirs = socket.socketpair()
+        # The helper imports this package from where this process found it, whatever its cwd.
+        root = str(Path(__file__).resolve().parents[1])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
         self.process = subprocess.Popen(
             [sys.executable, "-m", "tracker.render_pool", str(theirs.fileno())],
-            pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL,
+            pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env,
         )
         theirs.close()
         self.conn: Connection | None = Connection(ours.detach())
