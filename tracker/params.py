@@ -128,7 +128,7 @@ class TrackerParams:
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")
     render_processes: int = param(2, 1, 16, "", "GL renderers, one per process, sharing each batch "
-                                  "(1 = this process only; about one per CPU core)")
+                                  "(1 = this process only; at most one per CPU core is used)")
     smoothing: float = param(0.0, 0.0, 1.0, "", "causal smoothing of the output joints (one-euro); 0 = raw")
     draw_moving_only: bool = param(True, help="per hypothesis draw only the parts a search step "
                                    "moves, the rest once per step (same scores, faster)")

@@ -10,6 +10,7 @@ through the automatic start instead of the prediction.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field, replace
 
@@ -275,7 +276,7 @@ class Tracker:
         if self.likelihood is None:
             self.likelihood = DepthLikelihood(
                 intr, self.params.likelihood, self.params.renderer, self.params.render_batch,
-                self.params.render_processes,
+                min(self.params.render_processes, os.cpu_count() or 1),  # more would only wait
             )
             self.likelihood.set_mesh(self.model.tracking_mesh)
         return self.likelihood
