@@ -96,3 +96,16 @@ def test_closing_stops_the_helper_processes(body_scene: dict) -> None:
 def test_one_process_is_the_plain_gl_renderer() -> None:
     with make_renderer(CAMERA, MODEL, "gl", processes=1) as r:
         assert isinstance(r, GLDepthRenderer)
+
+
+def test_a_helper_that_never_starts_is_dropped(body_scene: dict, monkeypatch: pytest.MonkeyPatch,
+                                               caplog: pytest.LogCaptureFixture) -> None:
+    s = body_scene
+    with _pooled(s) as r:
+        helper = r.helpers[0]
+        monkeypatch.setattr(helper.conn, "poll", lambda timeout: False)  # as if it hung
+        with caplog.at_level(logging.WARNING, logger="tracker.render_pool"):
+            got = r.errors(s["body"].skin_matrices(s["states"]))
+        assert "did not start" in caplog.text
+        assert r.live_helpers() == [] and r.helped == 0
+        np.testing.assert_allclose(got, s["single"]["whole"], rtol=1e-5, atol=1e-3)

@@ -30,6 +30,7 @@ from tracker.skin import SkinnedMesh
 
 log = logging.getLogger(__name__)
 STOP_WAIT_S = 5.0
+READY_WAIT_S = 60.0  # a helper not up by then (a hung GL start) is dropped
 
 
 class _Helper:
@@ -74,6 +75,9 @@ class _Helper:
 
     def wait_ready(self) -> bool:
         if not self.ready and self.conn is not None:
+            if not self.conn.poll(READY_WAIT_S):
+                self.fail(f"did not start within {READY_WAIT_S:.0f} s")
+                return False
             self.ready = self.receive() == "ready"
         return self.ready
 
