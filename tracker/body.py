@@ -175,6 +175,8 @@ def _factor_structure() -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]
     per_part: dict[int, list[int]] = {}
     for f, (part, _) in enumerate(factors):
         per_part.setdefault(part, []).append(f)
+    if sorted(per_part) != list(range(len(PART_NAMES))):
+        raise AssertionError("every part needs a rotation factor")
     slots = []
     for j in range(max(len(v) for v in per_part.values())):
         parts = sorted(p for p, v in per_part.items() if len(v) > j)
@@ -213,17 +215,33 @@ def clamp_to_limits(states: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula, vectorised: ... x 3 rotation vectors -> ... x 3 x 3 matrices."""
-    theta = np.linalg.norm(rotvec, axis=-1)[..., None, None]
-    k = np.zeros(rotvec.shape[:-1] + (3, 3))
-    x, y, z = rotvec[..., 0], rotvec[..., 1], rotvec[..., 2]
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -z, y, -x
-    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = z, -y, x
+    """Rodrigues' formula, vectorised: ... x 3 rotation vectors -> ... x 3 x 3 matrices.
+
+    Written as cos(t) I + sin(t)/t [v]x + (1 - cos(t))/t^2 v v^T, entry by entry: the search
+    turns thousands of small batches per frame, where each numpy call's overhead counts more
+    than its arithmetic.
+    """
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    theta2 = np.einsum("...i,...i->...", rotvec, rotvec)
+    theta = np.sqrt(theta2)
     small = theta < 1e-8
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 1.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * k + b * (k @ k)
+    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / (safe * safe))
+    out = rotvec[..., :, None] * (b[..., None] * rotvec)[..., None, :]
+    diag = 1.0 - b * theta2
+    ax = a[..., None] * rotvec
+    x, y, z = ax[..., 0], ax[..., 1], ax[..., 2]
+    out[..., 0, 0] += diag
+    out[..., 1, 1] += diag
+    out[..., 2, 2] += diag
+    out[..., 0, 1] -= z
+    out[..., 0, 2] += y
+    out[..., 1, 2] -= x
+    out[..., 1, 0] += z
+    out[..., 2, 0] -= y
+    out[..., 2, 1] += x
+    return out
 
 
 def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
@@ -364,9 +382,10 @@ class BodyModel:
         states = np.asarray(states, dtype=np.float64)
         n = states.shape[0]
         factors = rotvec_to_matrix((states @ _FACTOR_MAP).reshape(n, _FACTOR_MAP.shape[1] // 3, 3))
-        rot = np.broadcast_to(np.eye(3), (n, self.n_parts, 3, 3)).copy()
-        rot[:, 0] = BODY_TO_CAMERA
-        for parts, index in _FACTOR_SLOTS:
+        (_, first_index), *later = _FACTOR_SLOTS  # every part has a first factor, root first
+        rot = factors[:, first_index]
+        rot[:, 0] = BODY_TO_CAMERA @ rot[:, 0]
+        for parts, index in later:
             rot[:, parts] = rot[:, parts] @ factors[:, index]
         return rot
 
@@ -374,26 +393,21 @@ class BodyModel:
         """N x D states -> N x B x 4 x 4 world (camera-frame) transforms W^i of every part."""
         states = np.atleast_2d(np.asarray(states, dtype=np.float64))
         n = states.shape[0]
-        rot = self.local_rotations(states)
-        r = np.empty_like(rot)
-        t = np.empty((n, self.n_parts, 3))
-        r[:, 0], t[:, 0] = rot[:, 0], states[:, :3]
-        for parts, parents in _LEVELS:  # parents are placed before their children
-            pr = r[:, parents]
-            r[:, parts] = pr @ rot[:, parts]
-            t[:, parts] = np.einsum("nbij,bj->nbi", pr, self._offsets[parts]) + t[:, parents]
-        world = np.zeros((n, self.n_parts, 4, 4))
-        world[:, :, :3, :3] = r
-        world[:, :, :3, 3] = t
-        world[:, :, 3, 3] = 1.0
+        local = np.zeros((n, self.n_parts, 4, 4))
+        local[:, :, :3, :3] = self.local_rotations(states)
+        local[:, 1:, :3, 3] = self._offsets[1:]
+        local[:, 0, :3, 3] = states[:, :3]
+        local[:, :, 3, 3] = 1.0
+        world = local  # filled in place, level by level: parents are finished before their children
+        for parts, parents in _LEVELS:
+            world[:, parts] = world[:, parents] @ local[:, parts]
         return world
 
     def skin_matrices(self, states: np.ndarray) -> np.ndarray:
         """N x D states -> N x B x 4 x 4 matrices carrying rest-pose points to the camera frame."""
-        world = self.world_transforms(states)
+        skin = self.world_transforms(states)
         # inv(W_rest^i) is a pure translation by -origin_i since rest frames are unrotated.
-        skin = world.copy()
-        skin[..., :3, 3] -= np.einsum("nbij,bj->nbi", world[..., :3, :3], self.skeleton.joint_origins)
+        skin[..., :3, 3] -= (skin[..., :3, :3] @ self.skeleton.joint_origins[:, :, None])[..., 0]
         return skin
 
     def joints(self, states: np.ndarray, world: np.ndarray | None = None) -> np.ndarray:

@@ -176,7 +176,10 @@ def _surface(caps: list[Capsule], voxel: float) -> tuple[np.ndarray, np.ndarray]
     return verts + lo, faces
 
 
-@lru_cache(maxsize=8)
+# An automatic start tries 9 body shapes (sizes, then limb lengths): the cache holds several
+# starts' worth, so starting again on the same view (a reset, the other tracker of a comparison)
+# builds none. A tracking mesh is ~100 kB, a display mesh ~1 MB.
+@lru_cache(maxsize=64)
 def _cached_mesh(shape_json: str, resolution: str, target: int) -> SkinnedMesh:
     import fast_simplification
     import trimesh

@@ -300,9 +300,14 @@ class Tracker:
             score = lik.log_likelihood(model.skin_matrices(states))
             return score + prior_fn(states) if prior_fn is not None else score
 
+        base_skin: dict[bytes, np.ndarray] = {}  # the last base's matrices: most steps keep it
+
         def moving_objective(states: np.ndarray, base: np.ndarray, parts: frozenset[int]) -> np.ndarray:
-            skin = model.skin_matrices(states)
-            score = lik.log_likelihood(skin, base=model.skin_matrices(base[None])[0], moving=parts)
+            key = base.tobytes()
+            if key not in base_skin:
+                base_skin.clear()
+                base_skin[key] = model.skin_matrices(base[None])[0]
+            score = lik.log_likelihood(model.skin_matrices(states), base=base_skin[key], moving=parts)
             return score + prior_fn(states) if prior_fn is not None else score
 
         return hill_climb(
