@@ -371,6 +371,31 @@ def test_cropped_tiles_score_like_whole_images(window: int) -> None:
     whole.close()
 
 
+def test_a_new_observation_rescores_the_still_parts() -> None:
+    """The still parts' error outside a batch's region is kept between the batches of one
+    still image; a new frame's observation must replace it though the pose stays."""
+    from tracker.body import descendants, dof_index
+    from tracker.render_gl import GLDepthRenderer
+
+    model = BodyModel()
+    base = model.standing_state((0.0, 0.0, 3.0))
+    states = np.repeat(base[None], 6, axis=0)
+    states[:, dof_index("l_elbow.flex")] += np.linspace(0.1, 0.6, 6)
+    skin, base_skin = model.skin_matrices(states), model.skin_matrices(base[None])[0]
+    parts = descendants(DOFS[dof_index("l_elbow.flex")].part)
+    with GLDepthRenderer(CAMERA, MODEL, batch=16) as r, GLDepthRenderer(CAMERA, MODEL, batch=16) as whole:
+        for renderer in (r, whole):
+            renderer.set_mesh(model.tracking_mesh)
+        for shift in (0.0, 0.3):  # the second view has the legs elsewhere: outside the arm's region
+            seen = base.copy()
+            seen[dof_index("l_hip.rx")] += shift
+            observed = whole.render_depth(model.skin_matrices(seen[None]))[0]
+            for renderer in (r, whole):
+                renderer.set_observation(observed)
+            want = whole.errors(skin)
+            np.testing.assert_allclose(r.errors_moving(skin, base_skin, parts), want, rtol=1e-4, atol=0.11)
+
+
 @pytest.mark.parametrize("crop", [False, True])
 def test_a_pose_scores_the_same_in_every_tile(crop: bool) -> None:
     """Where a hypothesis lands in the atlas must not change its score: before vertices were

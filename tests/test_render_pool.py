@@ -49,6 +49,20 @@ def _pooled(s: dict, processes: int = 2) -> PooledRenderer:
     return r
 
 
+def test_a_package_in_the_working_directory_does_not_replace_the_helpers(
+    body_scene: dict, tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Started from another checkout's directory, the helpers still run this process' code."""
+    (tmp_path / "tracker").mkdir()
+    (tmp_path / "tracker" / "__init__.py").write_text('raise ImportError("another version")\n')
+    monkeypatch.chdir(tmp_path)
+    s = body_scene
+    with _pooled(s, processes=2) as r:
+        whole = r.errors(s["body"].skin_matrices(s["states"]))
+        assert r.helped == 4
+    np.testing.assert_allclose(whole, s["single"]["whole"], rtol=1e-5, atol=1e-3)
+
+
 def test_shared_batches_score_as_one_renderer_does(body_scene: dict) -> None:
     s = body_scene
     with _pooled(s, processes=3) as r:

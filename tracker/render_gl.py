@@ -125,7 +125,6 @@ uniform ivec2 region_size;
 uniform ivec2 tile_size;     // the region padded to whole blocks
 uniform int tile_cols;
 uniform int tiles_used;
-uniform ivec4 exclude;       // image pixels [x0, x1) x [y0, y1) left out of the sums
 uniform vec2 linear_z;       // z = linear_z.x / (linear_z.y - d): window depth d back to z
 uniform float truncation;
 
@@ -180,10 +179,7 @@ void main() {
         ivec2 last = min(first + BLOCK, region_size);  // tile padding adds nothing
         for (int y = first.y; y < last.y; ++y) {
             for (int x = first.x; x < last.x; ++x) {
-                ivec2 p = offset + ivec2(x, y);
-                if (any(lessThan(p, exclude.xy)) || any(greaterThanEqual(p, exclude.zw))) {
-                    sum += pixel_error(origin, ivec2(x, y));
-                }
+                sum += pixel_error(origin, ivec2(x, y));
             }
         }
     }
@@ -321,23 +317,26 @@ class _Atlas:
         self.fullscreen = ctx.vertex_array(prog, [])
 
     def error_pass(self, target: moderngl.Framebuffer, layout: AtlasLayout, n: int,
-                   region: Region, exclude: Region | None = None) -> np.ndarray:
+                   region: Region) -> np.ndarray:
         """Sum the errors of the first n tiles of `layout` into `target`; read them back."""
+        return layout.tile_sums(self.block_sums(target, layout, n, region), n)
+
+    def block_sums(self, target: moderngl.Framebuffer, layout: AtlasLayout, n: int,
+                   region: Region) -> np.ndarray:
+        """The error pass' per-block sums (rows x cols blocks of the target)."""
         prog = self.program
         prog["offset"] = (region.x, region.y)
         prog["region_size"] = (region.w, region.h)
         prog["tile_size"] = (layout.tile_w, layout.tile_h)
         prog["tile_cols"] = layout.cols
         prog["tiles_used"] = n
-        ex = exclude or Region(0, 0, 0, 0)
-        prog["exclude"] = (ex.x, ex.y, ex.x + ex.w, ex.y + ex.h)
         w, h = layout.sums_size
         target.viewport = (0, 0, w, h)
         target.use()
         self.fullscreen.render(moderngl.TRIANGLES, vertices=3)
         sums = np.empty((h, w), np.float32)
         target.read_into(sums, viewport=(0, 0, w, h), components=1, dtype="f4")
-        return layout.tile_sums(sums, n)
+        return sums
 
 
 class GLDepthRenderer(DepthRenderer):
@@ -370,10 +369,10 @@ class GLDepthRenderer(DepthRenderer):
                 self._still_fbo = self.ctx.framebuffer(depth_attachment=self._still)
                 self._still_fbo.clear(depth=1.0)
                 self._still_key: tuple[frozenset[int], bytes] | None = None  # what it holds
-                # The error of the still image outside a batch's region: one whole-image tile.
-                self._rest_layout = AtlasLayout.for_camera(camera, 1, self._max_size, BLOCK)
-                rest = self.ctx.texture(self._rest_layout.sums_size, 1, dtype="f4")
-                self._rest_fbo = self.ctx.framebuffer(color_attachments=[rest])
+                # The still image's per-pixel errors (one pixel per block), summed-area table of
+                # them while the still image and the observation stay.
+                self._pixels = self._make_atlas(1, 1)
+                self._still_table: np.ndarray | None = None
         except Exception:  # e.g. a batch too big for the GPU: give the context back
             self.ctx.release()
             raise
@@ -503,6 +502,7 @@ class GLDepthRenderer(DepthRenderer):
         super().set_observation(subject_depth, surface)
         with self.ctx:
             self._observed.write(np.ascontiguousarray(np.stack([self.observation, self.surface], -1)))
+        self._still_table = None
         # Subject pixels above and left of each pixel corner: counts in any rectangle.
         counts = np.zeros((self.camera.height + 1, self.camera.width + 1), np.int64)
         counts[1:, 1:] = (self.observation > 0).cumsum(0).cumsum(1)
@@ -551,14 +551,23 @@ class GLDepthRenderer(DepthRenderer):
         return float(counts[-1, -1] - inside) * self.error_model.truncation_m
 
     def _still_outside(self, region: Region) -> float:
-        """Error of the still image outside `region`: one whole-image pass that leaves it out."""
-        self._still.use(1)
-        self._observed.use(2)
-        self._still.use(3)
-        self.ctx.enable_only(moderngl.NOTHING)
-        whole = Region.whole(self.camera)
-        return float(self._atlas.error_pass(self._rest_fbo, self._rest_layout, 1, whole,
-                                            exclude=region)[0])
+        """Error of the still image outside `region`, from a summed-area table of its per-pixel
+        errors: one whole-image pass per still image, which a search step's batches share (about
+        four batches per still image while tracking)."""
+        if self._still_table is None:
+            self._still.use(1)
+            self._observed.use(2)
+            self._still.use(3)
+            self.ctx.enable_only(moderngl.NOTHING)
+            pixels = self._pixels
+            errors = pixels.block_sums(pixels.sums_fbo, pixels.layout, 1, Region.whole(self.camera))
+            table = np.zeros((errors.shape[0] + 1, errors.shape[1] + 1))
+            table[1:, 1:] = errors.astype(np.float64).cumsum(0).cumsum(1)
+            self._still_table = table
+        t = self._still_table
+        inside = (t[region.y + region.h, region.x + region.w] - t[region.y, region.x + region.w]
+                  - t[region.y + region.h, region.x] + t[region.y, region.x])
+        return float(t[-1, -1] - inside)
 
     def _score_batches(self, m: np.ndarray, vao: moderngl.VertexArray, region: Region) -> np.ndarray:
         """Error sums of the hypotheses inside `region` (tiles of the region's size)."""
@@ -578,6 +587,7 @@ class GLDepthRenderer(DepthRenderer):
         if self._still_key is not None:
             self._still_fbo.clear(depth=1.0)
             self._still_key = None
+            self._still_table = None
 
     def _set_tiles(self, layout: AtlasLayout, atlas_size: tuple[int, int], region: Region) -> None:
         """Point the depth program at `layout`'s tiles, each holding `region` of the image."""
@@ -604,6 +614,7 @@ class GLDepthRenderer(DepthRenderer):
         self._still_fbo.use()
         self._still_fbo.clear(depth=1.0)
         self._still_key = key
+        self._still_table = None
         self.ctx.enable_only(moderngl.DEPTH_TEST | moderngl.CULL_FACE)
         self.ctx.front_face = "cw"
         vao.render(moderngl.TRIANGLES, instances=1)

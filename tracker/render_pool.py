@@ -38,12 +38,13 @@ class _Helper:
 
     def __init__(self, camera: Camera, error_model: ErrorModel, batch: int, crop: bool) -> None:
         ours, theirs = socket.socketpair()
-        # The helper imports this package from where this process found it, whatever its cwd.
+        # The helper imports this package from where this process found it, whatever its cwd
+        # (-P: a checkout of another version in the cwd must not shadow it).
         root = str(Path(__file__).resolve().parents[1])
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(
             [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "tracker.render_pool", str(theirs.fileno())],
+            [sys.executable, "-P", "-m", "tracker.render_pool", str(theirs.fileno())],
             pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env,
         )
         theirs.close()
