@@ -74,7 +74,8 @@ def test_speed_bench_rows_and_table() -> None:
     assert len(rec) == 3
     rows = tracker_rates({"walk": rec}, TrackerParams(), {"model-based only": {"evidence": {"use": False}}})
     (row,) = rows
-    assert row["frames"] == 3 and row["fps"] > 0 and row["hypotheses_per_frame"] > 100
+    assert row["frames"] == 3 and row["hypotheses_per_frame"] > 100
+    assert 0 < row["fps"] < row["tracking_fps"]  # the start is slower than a tracked frame
     assert row["median_stage_ms"]["search"] > 0 and row["median_stage_ms"]["evidence"] == 0
     assert 0.0 <= row["p_at_10cm"] <= 1.0
     report = {"renderer": [{"variant": "naive, whole body", "batch": 1, "hypotheses_per_s": 800.0,

@@ -26,6 +26,7 @@ import numpy as np
 from tracker.bench_render import WINDOW_S, _camera, _window
 from tracker.body import DOFS, BodyModel, descendants, dof_index
 from tracker.evaluate import evaluate
+from tracker.mesh import clear_mesh_cache
 from tracker.params import TrackerParams
 from tracker.recording import Recording, load_recording
 from tracker.render import Camera, ErrorModel
@@ -165,6 +166,7 @@ def tracker_rates(recordings: dict[str, Recording], params: TrackerParams,
     for name, change in configs.items():
         p = TrackerParams.from_dict(_merged(base, change))
         for rec_name, rec in recordings.items():
+            clear_mesh_cache()  # every row's start builds its bodies, as a fresh tracker's does
             wall, cpu = time.perf_counter(), _cpu_seconds()
             result = track_recording(rec, p)
             wall, cpu = time.perf_counter() - wall, _cpu_seconds() - cpu
@@ -176,13 +178,15 @@ def tracker_rates(recordings: dict[str, Recording], params: TrackerParams,
             row = {
                 "config": name, "recording": rec_name, "frames": len(rec),
                 "fps": len(rec) / wall, "cpu_seconds_per_frame": cpu / len(rec),
+                "tracking_fps": 1.0 / float(np.median(result.frame_seconds[steady])),
                 "median_stage_ms": stage_ms,
                 "hypotheses_per_frame": float(hyp.mean()),
                 "hypotheses_per_s": float(hyp.sum() / result.extras["seconds_search"][steady].sum()),
                 "p_at_10cm": m["p_at_10cm"], "mean_error_mm": m["mean_error_mm"],
             }
             rows.append(row)
-            print(f"{name:<38} {rec_name:<8} {row['fps']:5.2f} frames/s  {row['cpu_seconds_per_frame']:5.2f} "
+            print(f"{name:<38} {rec_name:<8} {row['fps']:5.2f} frames/s "
+                  f"({row['tracking_fps']:5.2f} after the start)  {row['cpu_seconds_per_frame']:5.2f} "
                   f"CPU s/frame  {row['hypotheses_per_frame']:6.0f} hyp/frame  P@10cm {row['p_at_10cm']:.3f}",
                   flush=True)
     return rows
@@ -233,9 +237,9 @@ def markdown(report: dict) -> str:
     lines += [f"| {r['width']} x {r['height']} | {r['triangles']} | "
               f"{r['whole body_hypotheses_per_s']:.0f} | {r['forearm_hypotheses_per_s']:.0f} |"
               for r in report.get("scaling", [])]
-    lines += ["", "| tracker configuration | frames/s | CPU s/frame | search ms | evidence ms | "
-              "hypotheses/frame | P@10cm | mean mm |",
-              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines += ["", "| tracker configuration | frames/s | frames/s after the start | CPU s/frame | search ms | "
+              "evidence ms | hypotheses/frame | P@10cm | mean mm |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     by_config: dict[str, list[dict]] = {}
     for row in report["tracker"]:
         by_config.setdefault(row["config"], []).append(row)
@@ -248,7 +252,8 @@ def markdown(report: dict) -> str:
         def stage(key: str, rows: list[dict] = rows) -> float:
             return float(np.mean([r["median_stage_ms"][key] for r in rows]))
 
-        lines.append(f"| {name} | {mean('fps'):.2f} | {mean('cpu_seconds_per_frame'):.2f} | "
+        lines.append(f"| {name} | {mean('fps'):.2f} | {mean('tracking_fps'):.2f} | "
+                     f"{mean('cpu_seconds_per_frame'):.2f} | "
                      f"{stage('search'):.0f} | {stage('evidence'):.0f} | "
                      f"{mean('hypotheses_per_frame'):.0f} | "
                      f"{mean('p_at_10cm'):.3f} | {mean('mean_error_mm'):.1f} |")

@@ -206,6 +206,11 @@ def _cached_mesh(shape_json: str, resolution: str, target: int) -> SkinnedMesh:
     )
 
 
+def clear_mesh_cache() -> None:
+    """Forget every built mesh: benchmarks time each configuration's start from scratch."""
+    _cached_mesh.cache_clear()
+
+
 def build_mesh(shape: BodyShape, resolution: str = "tracking", faces: int | None = None) -> SkinnedMesh:
     """The skinned body surface at "tracking" (<= ~3,000 triangles) or "display" resolution,
     or simplified to about `faces` triangles.
