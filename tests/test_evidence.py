@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tracker.association import associate, support
+from tracker.association import associate, matched_support, support
 from tracker.body import DOFS, JOINT_NAMES, BodyModel, dof_index
 from tracker.detect import Detection
 from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate
@@ -187,6 +187,16 @@ def test_support_counts_each_explained_detection_once(model: BodyModel) -> None:
     assert support(model, twice, EvidenceParams(support_nats=0.0))(state[None])[0] == 0.0
 
 
+def test_one_detection_backs_one_anchor() -> None:
+    """Support is a one-to-one matching: a lone hand detection between both hands backs one of
+    them, and two detections go to the pairing that explains most."""
+    one_between = np.array([[[1.0], [0.8]]])  # N=1, two anchors, one detection
+    assert matched_support(one_between)[0] == pytest.approx(1.0)
+    crossed = np.array([[[1.0, 0.5], [0.9, 0.0]], [[0.2, 0.0], [0.0, 0.3]]])
+    np.testing.assert_allclose(matched_support(crossed), [1.4, 0.5])
+    assert matched_support(np.zeros((3, 1, 2))).tolist() == [0.0, 0.0, 0.0]
+
+
 def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:
     """With a depth objective that cannot tell the arm's poses apart, a true detection is kept
     only because of its support, and its score stays the depth objective alone."""
@@ -208,3 +218,26 @@ def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:
     assert moved < 0.03
     out = associate(model, det, estimate, -100.0, flat_climb, EvidenceParams(support_nats=0.0))
     assert out.outcomes[0].status == "rejected" and np.array_equal(out.state, estimate)
+
+
+def test_the_best_correspondence_of_a_detection_wins_not_the_nearest(model: BodyModel) -> None:
+    """A hand detection nearer the left hand, where moving the right hand explains more: both
+    are tried from the same state and the right hand is kept."""
+    from tracker.search import SearchResult
+
+    estimate = model.standing_state(position=(0.0, 0.1, 3.0))
+    left = anchors(model)["hand"][0]
+    hand = anchor_positions(model, estimate[None], left)[0] + np.array([0.0, -0.3, 0.0])
+    gains = {"l_hand": 10.0, "r_hand": 25.0}
+    starts = []
+
+    def climb(start, anchor, backing):
+        starts.append(anchor.name)
+        return SearchResult(start, -100.0 + gains[anchor.name] + float(backing(start[None])[0]), [], 1)
+
+    out = associate(model, [_detection("hand", hand)], estimate, -100.0, climb, EvidenceParams())
+    (outcome,) = out.outcomes
+    assert starts == ["l_hand", "r_hand"]  # nearest first, both tried
+    assert outcome.status == "accepted" and outcome.part == "r_hand"
+    assert [p.accepted for p in outcome.proposals] == [False, True]
+    assert out.score == pytest.approx(-75.0)

@@ -2,9 +2,9 @@
 
 Detections carry only a position and a class. Those the current estimate already explains
 (its part is near) are pruned; the rest are expanded into correspondences (a hand detection may
-be either hand). Then, one at a time, the pose is moved to the detection by evidence
-propagation, hill-climbed from there, and kept only if the full objective beats the best so far
-(by a margin, so that noise-level gains do not move limbs),
+be either hand). Then, one detection at a time, the pose is moved to it by evidence propagation
+for each of its correspondences, hill-climbed from there, and the best of them kept only if the
+full objective beats the best so far (by a margin, so that noise-level gains do not move limbs),
 so a false detection (on the floor, on the torso) costs a few hypotheses and changes nothing.
 
 States are judged by the depth objective plus the detections' support: each detection
@@ -16,6 +16,7 @@ limb moved onto it leaves unexplained.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -111,6 +112,11 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
             out.status, out.part = "pruned", ranked[0][1].name
             explained.add(ranked[0][1].name)
             continue
+        # Every correspondence of the detection starts from the same best state; the one that
+        # scores most is kept if it beats that state. (Keeping the first that beats it, the
+        # nearest hand, put a hidden left hand on the right hand's detection while the right
+        # hand, raised and lost, would have scored more there.)
+        tried: list[tuple[float, float, SearchResult]] = []  # (with support, support, climbed)
         for _, anchor in ranked:
             if budget <= 0:
                 break
@@ -119,24 +125,30 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
             climbed = climb(moved.state, anchor, backing)
             hypotheses += climbed.hypotheses
             climbed_support = float(backing(climbed.state[None])[0])
-            score = climbed.score - climbed_support  # the depth (and prior) objective alone
-            accepted = climbed.score > best_score + best_support + params.min_gain
-            out.proposals.append(Proposal(anchor.name, moved.state, climbed.state, score,
-                                          accepted, climbed.hypotheses))
-            if accepted:
-                best, best_score, best_support = climbed.state.copy(), score, climbed_support
-                out.status, out.part = "accepted", anchor.name
-                explained.add(anchor.name)
-                break
+            out.proposals.append(Proposal(anchor.name, moved.state, climbed.state,
+                                          climbed.score - climbed_support,  # depth and prior alone
+                                          False, climbed.hypotheses))
+            tried.append((climbed.score, climbed_support, climbed))
+        if tried:
+            k = max(range(len(tried)), key=lambda i: tried[i][0])
+            total, climbed_support, climbed = tried[k]
+            if total > best_score + best_support + params.min_gain:
+                won = out.proposals[k]
+                won.accepted = True
+                best, best_score, best_support = climbed.state.copy(), won.score, climbed_support
+                out.status, out.part = "accepted", won.part
+                explained.add(won.part)
         if out.status == "pending":
             out.status = "rejected" if out.proposals else "ignored"
     return Association(best, best_score, outcomes, hypotheses)
 
 
 def support(model: BodyModel, detections: list[Detection], params: EvidenceParams) -> Objective:
-    """How much the detections back each of N states (nats, (N,)), as an objective to add: every
-    anchor adds `support_nats` x score x exp(-d^2 / 2 r^2) of the detection of its label that
-    backs it most, r its pruning radius; so two hand detections on one hand count once."""
+    """How much the detections back each of N states (nats, (N,)), as an objective to add: an
+    anchor backed by a detection of its label adds `support_nats` x score x exp(-d^2 / 2 r^2), r
+    its pruning radius. Each detection backs one anchor and each anchor takes one detection,
+    matched for the most support: two hand detections on one hand count once, and one hand
+    detection cannot back both hands (which drew the other hand onto it when it was hidden)."""
     by_label = anchors(model)
     labels = sorted({d.label for d in detections}) if params.support_nats else []
     group = [a for label in labels for a in by_label[label]]
@@ -152,13 +164,27 @@ def support(model: BodyModel, detections: list[Detection], params: EvidenceParam
         if not group:
             return total
         seen = anchor_group_positions(model, states, group)  # N x A x 3
-        for j, anchor in enumerate(group):
-            where, weight, r = of_label[anchor.label]
-            d2 = ((seen[:, j, None] - where[None]) ** 2).sum(-1)  # N x K
-            total += (weight * np.exp(-0.5 * d2 / r**2)).max(axis=1)
+        for label in labels:
+            where, weight, r = of_label[label]
+            cols = [j for j, a in enumerate(group) if a.label == label]
+            d2 = ((seen[:, cols, None] - where[None, None]) ** 2).sum(-1)  # N x A x K
+            total += matched_support(weight * np.exp(-0.5 * d2 / r**2))
         return total
 
     return backing
+
+
+def matched_support(weights: np.ndarray) -> np.ndarray:
+    """(N, A, K) support of anchor a by detection k -> (N,) the most of it a one-to-one matching
+    gives (an anchor may go unmatched). Exhaustive: a label has at most two anchors."""
+    n, a, k = weights.shape
+    padded = np.concatenate([weights, np.zeros((n, a, 1))], axis=2)  # column k: no detection
+    best = np.zeros(n)
+    for choice in itertools.product(range(k + 1), repeat=a):
+        taken = [c for c in choice if c < k]
+        if len(taken) == len(set(taken)):
+            best = np.maximum(best, sum(padded[:, i, c] for i, c in enumerate(choice)))
+    return best
 
 
 def _radius(det: Detection, params: EvidenceParams) -> float:
