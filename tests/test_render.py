@@ -396,6 +396,32 @@ def test_a_new_observation_rescores_the_still_parts() -> None:
             np.testing.assert_allclose(r.errors_moving(skin, base_skin, parts), want, rtol=1e-4, atol=0.11)
 
 
+def test_moving_parts_out_of_view_score_like_the_whole_body() -> None:
+    """A body at the image's edge with an arm outside it: the arm's region is empty, and all
+    of the error is the still parts'."""
+    from tracker.body import descendants, dof_index
+    from tracker.render_gl import GLDepthRenderer
+
+    model = BodyModel()
+    empty = 0
+    with GLDepthRenderer(CAMERA, MODEL, batch=16) as r, GLDepthRenderer(CAMERA, MODEL, batch=16) as whole:
+        for renderer in (r, whole):
+            renderer.set_mesh(model.tracking_mesh)
+        for x in (1.3, -1.3):
+            base = model.standing_state((x, 0.0, 3.0))
+            observed = whole.render_depth(model.skin_matrices(base[None]))[0]
+            for renderer in (r, whole):
+                renderer.set_observation(observed)
+            for name in ("l_elbow.flex", "r_elbow.flex"):
+                states = np.repeat(base[None], 4, axis=0)
+                states[:, dof_index(name)] += np.linspace(0.1, 0.4, 4)
+                skin, parts = model.skin_matrices(states), descendants(DOFS[dof_index(name)].part)
+                empty += r.region(skin, parts).empty
+                got = r.errors_moving(skin, model.skin_matrices(base[None])[0], parts)
+                np.testing.assert_allclose(got, whole.errors(skin), rtol=1e-4, atol=0.11, err_msg=name)
+    assert empty >= 2  # one forearm out of view on each side
+
+
 @pytest.mark.parametrize("crop", [False, True])
 def test_a_pose_scores_the_same_in_every_tile(crop: bool) -> None:
     """Where a hypothesis lands in the atlas must not change its score: before vertices were

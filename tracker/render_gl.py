@@ -565,6 +565,8 @@ class GLDepthRenderer(DepthRenderer):
             table[1:, 1:] = errors.astype(np.float64).cumsum(0).cumsum(1)
             self._still_table = table
         t = self._still_table
+        if region.empty:  # every moving part out of view: all of the image is outside
+            return float(t[-1, -1])
         inside = (t[region.y + region.h, region.x + region.w] - t[region.y, region.x + region.w]
                   - t[region.y + region.h, region.x] + t[region.y, region.x])
         return float(t[-1, -1] - inside)
