@@ -116,7 +116,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
         # scores most is kept if it beats that state. (Keeping the first that beats it, the
         # nearest hand, put a hidden left hand on the right hand's detection while the right
         # hand, raised and lost, would have scored more there.)
-        tried: list[tuple[float, float, SearchResult]] = []  # (with support, support, climbed)
+        tried: list[tuple[float, float]] = []  # per proposal: objective with support, support
         for _, anchor in ranked:
             if budget <= 0:
                 break
@@ -128,14 +128,13 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
             out.proposals.append(Proposal(anchor.name, moved.state, climbed.state,
                                           climbed.score - climbed_support,  # depth and prior alone
                                           False, climbed.hypotheses))
-            tried.append((climbed.score, climbed_support, climbed))
+            tried.append((climbed.score, climbed_support))
         if tried:
-            k = max(range(len(tried)), key=lambda i: tried[i][0])
-            total, climbed_support, climbed = tried[k]
-            if total > best_score + best_support + params.min_gain:
+            k = int(np.argmax([total for total, _ in tried]))
+            if tried[k][0] > best_score + best_support + params.min_gain:
                 won = out.proposals[k]
                 won.accepted = True
-                best, best_score, best_support = climbed.state.copy(), won.score, climbed_support
+                best, best_score, best_support = won.state.copy(), won.score, tried[k][1]
                 out.status, out.part = "accepted", won.part
                 explained.add(won.part)
         if out.status == "pending":
@@ -157,7 +156,8 @@ def support(model: BodyModel, detections: list[Detection], params: EvidenceParam
         dets = [d for d in detections if d.label == label]
         of_label[label] = (np.array([d.position for d in dets]),  # K x 3
                            params.support_nats * np.array([d.score for d in dets]),
-                           _radius(dets[0], params))  # fmt: skip
+                           _radius(dets[0], params),
+                           [j for j, a in enumerate(group) if a.label == label])  # its anchors
 
     def backing(states: np.ndarray) -> np.ndarray:
         total = np.zeros(len(states))
@@ -165,8 +165,7 @@ def support(model: BodyModel, detections: list[Detection], params: EvidenceParam
             return total
         seen = anchor_group_positions(model, states, group)  # N x A x 3
         for label in labels:
-            where, weight, r = of_label[label]
-            cols = [j for j, a in enumerate(group) if a.label == label]
+            where, weight, r, cols = of_label[label]
             d2 = ((seen[:, cols, None] - where[None, None]) ** 2).sum(-1)  # N x A x K
             total += matched_support(weight * np.exp(-0.5 * d2 / r**2))
         return total

@@ -202,6 +202,22 @@ def create_context() -> moderngl.Context:
         raise OpenGLUnavailable(_MISSING_GL.format(cause=exc)) from exc
 
 
+def summed_area(image: np.ndarray, dtype: type[np.number]) -> np.ndarray:
+    """(H, W) image -> (H + 1, W + 1) sums of the pixels above and left of each pixel corner."""
+    table = np.zeros((image.shape[0] + 1, image.shape[1] + 1), dtype)
+    table[1:, 1:] = image.cumsum(0, dtype=dtype).cumsum(1)
+    return table
+
+
+def outside_sum(table: np.ndarray, region: Region) -> float:
+    """The sum over the image outside `region`, from its summed-area table (all of it when the
+    region is empty: every drawn face out of view)."""
+    if region.empty:
+        return float(table[-1, -1])
+    x0, y0, x1, y1 = region.x, region.y, region.x + region.w, region.y + region.h
+    return float(table[-1, -1] - (table[y1, x1] - table[y0, x1] - table[y1, x0] + table[y0, x0]))
+
+
 @dataclass(frozen=True)
 class Region:
     """An image rectangle, pixels [x, x + w) x [y, y + h): what each tile of a batch holds."""
@@ -503,10 +519,7 @@ class GLDepthRenderer(DepthRenderer):
         with self.ctx:
             self._observed.write(np.ascontiguousarray(np.stack([self.observation, self.surface], -1)))
         self._still_table = None
-        # Subject pixels above and left of each pixel corner: counts in any rectangle.
-        counts = np.zeros((self.camera.height + 1, self.camera.width + 1), np.int64)
-        counts[1:, 1:] = (self.observation > 0).cumsum(0).cumsum(1)
-        self._subject_counts = counts
+        self._subject_counts = summed_area(self.observation > 0, np.int64)  # in any rectangle
 
     def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
         m = self._checked(skin_matrices, need_observation=True)
@@ -545,10 +558,7 @@ class GLDepthRenderer(DepthRenderer):
 
     def _unexplained_outside(self, region: Region) -> float:
         """Error outside `region` with nothing drawn there: the truncation per subject pixel."""
-        counts = self._subject_counts
-        inside = (counts[region.y + region.h, region.x + region.w] - counts[region.y, region.x + region.w]
-                  - counts[region.y + region.h, region.x] + counts[region.y, region.x])
-        return float(counts[-1, -1] - inside) * self.error_model.truncation_m
+        return outside_sum(self._subject_counts, region) * self.error_model.truncation_m
 
     def _still_outside(self, region: Region) -> float:
         """Error of the still image outside `region`, from a summed-area table of its per-pixel
@@ -561,15 +571,8 @@ class GLDepthRenderer(DepthRenderer):
             self.ctx.enable_only(moderngl.NOTHING)
             pixels = self._pixels
             errors = pixels.block_sums(pixels.sums_fbo, pixels.layout, 1, Region.whole(self.camera))
-            table = np.zeros((errors.shape[0] + 1, errors.shape[1] + 1))
-            table[1:, 1:] = errors.astype(np.float64).cumsum(0).cumsum(1)
-            self._still_table = table
-        t = self._still_table
-        if region.empty:  # every moving part out of view: all of the image is outside
-            return float(t[-1, -1])
-        inside = (t[region.y + region.h, region.x + region.w] - t[region.y, region.x + region.w]
-                  - t[region.y + region.h, region.x] + t[region.y, region.x])
-        return float(t[-1, -1] - inside)
+            self._still_table = summed_area(errors, np.float64)
+        return outside_sum(self._still_table, region)
 
     def _score_batches(self, m: np.ndarray, vao: moderngl.VertexArray, region: Region) -> np.ndarray:
         """Error sums of the hypotheses inside `region` (tiles of the region's size)."""
