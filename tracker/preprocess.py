@@ -31,6 +31,11 @@ INVALID, BACKGROUND, FLOOR, SUBJECT = 0, 1, 2, 3
 _NEIGHBOURS_8 = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 _MERGE_WINDOW = (5, 5)  # neighbours up to 2 px away: across one cut pixel
 _MERGE_ROUNDS = 3  # an occluder in front of an occluder (hand on forearm on torso)
+# A thin limb seen at grazing angles is noisy enough to break into one-pixel components, which
+# join one ring of 2 px per round: a forearm held out needs a round per 2 px of its length.
+# Those later rounds take only components clear of the floor, whose noise chains along it.
+_LIMB_ROUNDS = 48
+_FLOOR_CLEAR_M = 0.15
 MAX_RANSAC = 4096  # most RANSAC points and iterations: a (points x planes) float array stays < 150 MB
 
 
@@ -248,7 +253,7 @@ def preprocess(
     # 4. Segmentation into depth-continuous components; choose the subject.
     centroid = None if previous is None else previous.centroid
     up = up_from_floor(floor)
-    subject = _segment(cloud, height, rest, k, params, centroid, up)
+    subject = _segment(cloud, height, rest, k, params, centroid, up, floor is not None)
     labels[subject] = SUBJECT
     index = np.flatnonzero(subject)
     points = np.ascontiguousarray(cloud.reshape(3, -1)[:, index].T)
@@ -439,11 +444,12 @@ def _segment(
     params: PreprocessParams,
     previous_centroid: np.ndarray | None,
     up: np.ndarray,
+    has_floor: bool,
 ) -> np.ndarray:
     """The subject's pixels among `mask`: the best plausible component and what belongs to it.
 
-    `height` (H, W) is each point's height above the floor, `up` the floor's normal (camera
-    frame). Components are cut at depth jumps by
+    `height` (H, W) is each point's height above the floor (`has_floor`; else along `up`), `up`
+    the floor's normal (camera frame). Components are cut at depth jumps by
     dropping the far pixel of every jump, so no component spans one; the subject then takes in
     adjacent components in front of it or just behind it, and the cut pixels continuous with it.
     """
@@ -476,7 +482,10 @@ def _segment(
             best, best_score = label, score
     subject = components == best if best else np.zeros(mask.shape, bool)
     if best:
-        _merge_neighbours(subject, components, count, z, params.merge_behind_m)
+        flat = components.ravel()
+        clear = (np.bincount(flat, height.ravel(), count) > _FLOOR_CLEAR_M * np.bincount(flat, None, count)
+                 if has_floor else np.ones(count, bool))  # fmt: skip
+        _merge_neighbours(subject, components, count, z, params.merge_behind_m, clear)
         _grow_continuous(subject, cut, z, jump)
     return subject
 
@@ -496,16 +505,18 @@ def _far_side_of_jumps(z: np.ndarray, mask: np.ndarray, jump: float) -> np.ndarr
 
 
 def _merge_neighbours(
-    subject: np.ndarray, components: np.ndarray, count: int, z: np.ndarray, merge_behind_m: float
+    subject: np.ndarray, components: np.ndarray, count: int, z: np.ndarray, merge_behind_m: float,
+    clear: np.ndarray,
 ) -> None:
     """Add (in place) components next to the subject that are in front of or just behind it.
 
     Where a component's pixels come within 2 px of the subject, their depth is compared with the
     subject's mean depth around them; a component joins if on average it is nearer, or farther by
     at most merge_behind_m. All components are judged at once: sensor noise makes hundreds.
+    After _MERGE_ROUNDS rings, only components `clear` (count,) of the floor keep joining.
     """
     flat_labels, flat_z = components.ravel(), z.ravel()
-    for _ in range(_MERGE_ROUNDS):
+    for round_ in range(_MERGE_ROUNDS + _LIMB_ROUNDS):
         near_count = _window_sum(subject.astype(np.float32))
         near_sum = _window_sum(np.where(subject, z, np.float32(0)))
         ring = np.flatnonzero((near_count > 0) & ~subject & (components > 0))
@@ -515,6 +526,8 @@ def _merge_neighbours(
         labels = flat_labels[ring]
         pixels = np.bincount(labels, minlength=count)
         joins = (pixels > 0) & (np.bincount(labels, gap, count) < merge_behind_m * pixels)
+        if round_ >= _MERGE_ROUNDS:
+            joins &= clear
         if not joins.any():
             return
         subject |= joins[components]
