@@ -323,6 +323,64 @@ def test_a_larger_box_beside_the_person_is_not_taken_for_the_subject() -> None:
     height = 1.0 - cloud[1]  # camera 1 m above a level floor
     up = np.array([0.0, -1.0, 0.0])
     assert box_px.sum() > person_px.sum()
-    solid = _segment(cloud, height, z > 0, K, PreprocessParams(subject_max_fill=2.0), None, up)
+    solid = _segment(cloud, height, z > 0, K, PreprocessParams(subject_max_fill=2.0), None, up, True)
     assert np.array_equal(solid, box_px)
-    assert np.array_equal(_segment(cloud, height, z > 0, K, PARAMS, None, up), person_px)
+    assert np.array_equal(_segment(cloud, height, z > 0, K, PARAMS, None, up, True), person_px)
+
+
+def flat_person() -> np.ndarray:
+    """A person's pixels (H, W) bool standing 3 m away: head, torso, arms down, legs."""
+    px = np.zeros((K.height, K.width), bool)
+    px[20:32, 50:60] = True
+    px[32:80, 40:70] = True
+    px[32:75, 34:39] = px[32:75, 71:76] = True
+    px[80:128, 42:53] = px[80:128, 57:68] = True
+    return px
+
+
+def shattered(z: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """Bring every other column of `where` 0.12 m nearer (in place), past the component jump, as
+    noise at grazing angles does to a thin limb: each of those columns becomes a component of its
+    own, 2 px from the next, and the columns between are cut as the far side of a jump. Returns
+    the near columns' pixels."""
+    near = where & (np.arange(z.shape[1]) % 2 == 1)[None]
+    z[near] -= 0.12
+    return near
+
+
+def segment_flat(z: np.ndarray, height: np.ndarray | None = None) -> np.ndarray:
+    ray_x, ray_y = K.pixel_rays()
+    cloud = np.stack([z * ray_x, z * ray_y[:, None], z])
+    height = 1.0 - cloud[1] if height is None else height  # camera 1 m above a level floor
+    return _segment(cloud, height, z > 0, K, PARAMS, None, np.array([0.0, -1.0, 0.0]), True)
+
+
+def test_a_thin_limb_broken_into_pixels_by_noise_stays_with_the_subject() -> None:
+    """An arm held out 44 px long in pieces 2 px apart: they join ring by ring (2 px a ring), all
+    of them, not only those of the first few rings next to the body."""
+    z = np.zeros((K.height, K.width), np.float32)
+    body = flat_person()
+    arm = np.zeros(z.shape, bool)
+    arm[33:36, 76:120] = True
+    z[body | arm] = 3.0
+    pieces = shattered(z, arm)
+    subject = segment_flat(z)
+    assert np.array_equal(subject & body, body)
+    assert subject[pieces].all()
+
+
+def test_noise_on_the_floor_does_not_chain_onto_the_subject() -> None:
+    """The same pieces lying on the floor beside a foot (5 cm above it, too high for the
+    floor fit): past the first rings they stay out, or floor noise would creep along the floor."""
+    z = np.zeros((K.height, K.width), np.float32)
+    body = flat_person()
+    strip = np.zeros(z.shape, bool)
+    strip[126:128, 68:110] = True
+    z[body | strip] = 3.0
+    pieces = shattered(z, strip)
+    ray_x, ray_y = K.pixel_rays()
+    height = np.where(strip, 0.05, 1.0 - z * ray_y[:, None])
+    subject = segment_flat(z, height)
+    assert np.array_equal(subject & body, body)
+    assert subject[:, :72][pieces[:, :72]].all()  # the first rings take any piece
+    assert not subject[:, 80:][pieces[:, 80:]].any()
