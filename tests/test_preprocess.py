@@ -384,3 +384,24 @@ def test_noise_on_the_floor_does_not_chain_onto_the_subject() -> None:
     assert np.array_equal(subject & body, body)
     assert subject[:, :72][pieces[:, :72]].all()  # the first rings take any piece
     assert not subject[:, 80:][pieces[:, 80:]].any()
+
+
+def test_a_far_limb_behind_the_body_joins_but_a_box_or_wall_noise_there_does_not() -> None:
+    """Seen from the side, the far leg is 0.3-0.5 m behind the near one. A component that far
+    behind joins when it is limb-sized (25 px up to a quarter of the body) and clear of the floor;
+    a box as far behind, or a wall's scattered noise pixels, do not."""
+    z = np.zeros((K.height, K.width), np.float32)
+    body = flat_person()
+    z[body] = 3.0
+    far_leg = np.zeros(z.shape, bool)
+    far_leg[82:128, 68:74] = True  # beside the near leg
+    box = np.zeros(z.shape, bool)
+    box[40:60, 77:137] = True  # beside the right arm: 39% of the body, too low to be a subject
+    noise = np.zeros(z.shape, bool)
+    noise[40:70:3, 11:33:3] = True  # one pixel each, the nearest 2 px from the left arm
+    z[far_leg | box | noise] = 3.4
+    assert far_leg.sum() < 0.25 * body.sum() < box.sum()
+    subject = segment_flat(z)
+    assert np.array_equal(subject & body, body)
+    assert subject[far_leg].all()
+    assert not subject[box].any() and not subject[noise].any()

@@ -36,6 +36,12 @@ _MERGE_ROUNDS = 3  # an occluder in front of an occluder (hand on forearm on tor
 # Those later rounds take only components clear of the floor, whose noise chains along it.
 _LIMB_ROUNDS = 48
 _FLOOR_CLEAR_M = 0.15
+# Seen from the side, the far leg or arm is 0.3-0.5 m behind the body where they meet. A component
+# that far behind joins if it is limb-sized and clear of the floor: a wall that near has only
+# scattered noise pixels off its plane, and a box is larger than a limb.
+_LIMB_BEHIND_M = 0.5
+_LIMB_MIN_PX = 25
+_LIMB_MAX_SHARE = 0.25  # of the subject's first component
 MAX_RANSAC = 4096  # most RANSAC points and iterations: a (points x planes) float array stays < 150 MB
 
 
@@ -77,7 +83,8 @@ class PreprocessParams:
         subject_min_height_m, subject_max_height_m: the visible height (along the floor
             normal) a subject component must have.
         merge_behind_m: an adjacent component no more than this behind the subject where they
-            meet joins it (a limb, the far leg); components in front of it (an arm across the
+            meet joins it (a limb, the far leg), a limb-sized one clear of the floor up to 0.5 m
+            (the far leg seen from the side); components in front of it (an arm across the
             torso) always join.
         track_radius_m: with a previous frame, a component's score falls to half this far from
             the previous subject's centroid.
@@ -512,10 +519,13 @@ def _merge_neighbours(
 
     Where a component's pixels come within 2 px of the subject, their depth is compared with the
     subject's mean depth around them; a component joins if on average it is nearer, or farther by
-    at most merge_behind_m. All components are judged at once: sensor noise makes hundreds.
-    After _MERGE_ROUNDS rings, only components `clear` (count,) of the floor keep joining.
+    at most merge_behind_m (_LIMB_BEHIND_M for a limb-sized one). All components are judged at
+    once: sensor noise makes hundreds. After _MERGE_ROUNDS rings, only components `clear`
+    (count,) of the floor keep joining.
     """
     flat_labels, flat_z = components.ravel(), z.ravel()
+    sizes = np.bincount(flat_labels, None, count)
+    limb_like = clear & (sizes >= _LIMB_MIN_PX) & (sizes <= _LIMB_MAX_SHARE * subject.sum())
     for round_ in range(_MERGE_ROUNDS + _LIMB_ROUNDS):
         near_count = _window_sum(subject.astype(np.float32))
         near_sum = _window_sum(np.where(subject, z, np.float32(0)))
@@ -525,7 +535,9 @@ def _merge_neighbours(
         gap = flat_z[ring] - near_sum.ravel()[ring] / near_count.ravel()[ring]
         labels = flat_labels[ring]
         pixels = np.bincount(labels, minlength=count)
-        joins = (pixels > 0) & (np.bincount(labels, gap, count) < merge_behind_m * pixels)
+        gaps = np.bincount(labels, gap, count)
+        behind_ok = (gaps < merge_behind_m * pixels) | (limb_like & (gaps < _LIMB_BEHIND_M * pixels))
+        joins = (pixels > 0) & behind_ok
         if round_ >= _MERGE_ROUNDS:
             joins &= clear
         if not joins.any():
