@@ -405,3 +405,25 @@ def test_a_far_limb_behind_the_body_joins_but_a_box_or_wall_noise_there_does_not
     assert np.array_equal(subject & body, body)
     assert subject[far_leg].all()
     assert not subject[box].any() and not subject[noise].any()
+
+
+def test_noise_just_off_a_wall_does_not_chain_onto_the_subject() -> None:
+    """A person 0.3 m before a wall: the wall's noise pixels just off its plane, in pieces 2 px
+    apart beside the person, join only in the first rings; past them, what lies within 15 cm of a
+    background plane stays out, or each piece would join the last across the whole wall."""
+    z = np.zeros((K.height, K.width), np.float32)
+    body = flat_person()
+    noise = np.zeros(z.shape, bool)
+    noise[40:60, 76:130] = True
+    z[body] = 3.0
+    z[noise] = 3.32  # its pieces 0.12 m nearer: 0.1 m off the plane
+    pieces = shattered(z, noise)
+    z[noise & ~pieces] = 0.0  # the rest of the wall is on its plane: background already
+    ray_x, ray_y = K.pixel_rays()
+    cloud = np.stack([z * ray_x, z * ray_y[:, None], z])
+    wall = np.array([0.0, 0.0, -1.0, 3.3])  # z = 3.3, facing the camera
+    up = np.array([0.0, -1.0, 0.0])
+    subject = _segment(cloud, 1.0 - cloud[1], z > 0, K, PARAMS, None, up, True, (wall,))
+    assert np.array_equal(subject & body, body)
+    assert subject[:, :80][pieces[:, :80]].all()  # the first rings take any piece
+    assert not subject[:, 90:][pieces[:, 90:]].any()

@@ -33,12 +33,13 @@ _MERGE_WINDOW = (5, 5)  # neighbours up to 2 px away: across one cut pixel
 _MERGE_ROUNDS = 3  # an occluder in front of an occluder (hand on forearm on torso)
 # A thin limb seen at grazing angles is noisy enough to break into one-pixel components, which
 # join one ring of 2 px per round: a forearm held out needs a round per 2 px of its length.
-# Those later rounds take only components clear of the floor, whose noise chains along it.
+# Those later rounds take only components clear of the floor and of the background planes: the
+# noise just off a plane chains along it, each piece joining the last.
 _LIMB_ROUNDS = 48
-_FLOOR_CLEAR_M = 0.15
+_CLEAR_M = 0.15
 # Seen from the side, the far leg or arm is 0.3-0.5 m behind the body where they meet. A component
-# that far behind joins if it is limb-sized and clear of the floor: a wall that near has only
-# scattered noise pixels off its plane, and a box is larger than a limb.
+# that far behind joins if it is limb-sized and clear of the floor and the walls: a wall that
+# near has only scattered noise pixels off its plane, and a box is larger than a limb.
 _LIMB_BEHIND_M = 0.5
 _LIMB_MIN_PX = 25
 _LIMB_MAX_SHARE = 0.25  # of the subject's first component
@@ -260,7 +261,7 @@ def preprocess(
     # 4. Segmentation into depth-continuous components; choose the subject.
     centroid = None if previous is None else previous.centroid
     up = up_from_floor(floor)
-    subject = _segment(cloud, height, rest, k, params, centroid, up, floor is not None)
+    subject = _segment(cloud, height, rest, k, params, centroid, up, floor is not None, planes)
     labels[subject] = SUBJECT
     index = np.flatnonzero(subject)
     points = np.ascontiguousarray(cloud.reshape(3, -1)[:, index].T)
@@ -452,13 +453,15 @@ def _segment(
     previous_centroid: np.ndarray | None,
     up: np.ndarray,
     has_floor: bool,
+    walls: tuple[np.ndarray, ...] = (),
 ) -> np.ndarray:
     """The subject's pixels among `mask`: the best plausible component and what belongs to it.
 
     `height` (H, W) is each point's height above the floor (`has_floor`; else along `up`), `up`
-    the floor's normal (camera frame). Components are cut at depth jumps by
-    dropping the far pixel of every jump, so no component spans one; the subject then takes in
-    adjacent components in front of it or just behind it, and the cut pixels continuous with it.
+    the floor's normal (camera frame), `walls` the background planes found. Components are cut
+    at depth jumps by dropping the far pixel of every jump, so no component spans one; the
+    subject then takes in adjacent components in front of it or just behind it, and the cut
+    pixels continuous with it.
     """
     z = cloud[2]
     lateral = np.cross(up, (0.0, 0.0, 1.0))
@@ -490,8 +493,11 @@ def _segment(
     subject = components == best if best else np.zeros(mask.shape, bool)
     if best:
         flat = components.ravel()
-        clear = (np.bincount(flat, height.ravel(), count) > _FLOOR_CLEAR_M * np.bincount(flat, None, count)
+        sizes = np.maximum(np.bincount(flat, None, count), 1)
+        clear = (np.bincount(flat, height.ravel(), count) > _CLEAR_M * sizes
                  if has_floor else np.ones(count, bool))  # fmt: skip
+        for wall in walls:
+            clear &= np.bincount(flat, _plane_distance(cloud, wall).ravel(), count) > _CLEAR_M * sizes
         _merge_neighbours(subject, components, count, z, params.merge_behind_m, clear)
         _grow_continuous(subject, cut, z, jump)
     return subject
@@ -521,7 +527,7 @@ def _merge_neighbours(
     subject's mean depth around them; a component joins if on average it is nearer, or farther by
     at most merge_behind_m (_LIMB_BEHIND_M for a limb-sized one). All components are judged at
     once: sensor noise makes hundreds. After _MERGE_ROUNDS rings, only components `clear`
-    (count,) of the floor keep joining.
+    (count,) of the floor and the walls keep joining.
     """
     flat_labels, flat_z = components.ravel(), z.ravel()
     sizes = np.bincount(flat_labels, None, count)
