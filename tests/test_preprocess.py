@@ -323,9 +323,9 @@ def test_a_larger_box_beside_the_person_is_not_taken_for_the_subject() -> None:
     height = 1.0 - cloud[1]  # camera 1 m above a level floor
     up = np.array([0.0, -1.0, 0.0])
     assert box_px.sum() > person_px.sum()
-    solid = _segment(cloud, height, z > 0, K, PreprocessParams(subject_max_fill=2.0), None, up, True)
+    solid = _segment(cloud, height, z > 0, K, PreprocessParams(subject_max_fill=2.0), None, up, True, ())
     assert np.array_equal(solid, box_px)
-    assert np.array_equal(_segment(cloud, height, z > 0, K, PARAMS, None, up, True), person_px)
+    assert np.array_equal(_segment(cloud, height, z > 0, K, PARAMS, None, up, True, ()), person_px)
 
 
 def flat_person() -> np.ndarray:
@@ -348,22 +348,31 @@ def shattered(z: np.ndarray, where: np.ndarray) -> np.ndarray:
     return near
 
 
-def segment_flat(z: np.ndarray, height: np.ndarray | None = None) -> np.ndarray:
+def person_and(rows: slice, cols: slice, depth: float = 3.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Depth (H, W) of `flat_person` at 3 m and of one more rectangle at `depth`, broken into
+    pieces by `shattered` -> (depth, the person's pixels, the pieces' pixels)."""
+    z = np.zeros((K.height, K.width), np.float32)
+    body = flat_person()
+    extra = np.zeros(z.shape, bool)
+    extra[rows, cols] = True
+    z[body] = 3.0
+    z[extra] = depth
+    return z, body, shattered(z, extra)
+
+
+def segment_flat(z: np.ndarray, on_floor: np.ndarray | None = None,
+                 walls: tuple[np.ndarray, ...] = ()) -> np.ndarray:
+    """`_segment` with the camera 1 m above a level floor; `on_floor` pixels 5 cm above it."""
     ray_x, ray_y = K.pixel_rays()
     cloud = np.stack([z * ray_x, z * ray_y[:, None], z])
-    height = 1.0 - cloud[1] if height is None else height  # camera 1 m above a level floor
-    return _segment(cloud, height, z > 0, K, PARAMS, None, np.array([0.0, -1.0, 0.0]), True)
+    height = 1.0 - cloud[1] if on_floor is None else np.where(on_floor, 0.05, 1.0 - cloud[1])
+    return _segment(cloud, height, z > 0, K, PARAMS, None, np.array([0.0, -1.0, 0.0]), True, walls)
 
 
 def test_a_thin_limb_broken_into_pixels_by_noise_stays_with_the_subject() -> None:
     """An arm held out 44 px long in pieces 2 px apart: they join ring by ring (2 px a ring), all
     of them, not only those of the first few rings next to the body."""
-    z = np.zeros((K.height, K.width), np.float32)
-    body = flat_person()
-    arm = np.zeros(z.shape, bool)
-    arm[33:36, 76:120] = True
-    z[body | arm] = 3.0
-    pieces = shattered(z, arm)
+    z, body, pieces = person_and(slice(33, 36), slice(76, 120))  # the arm
     subject = segment_flat(z)
     assert np.array_equal(subject & body, body)
     assert subject[pieces].all()
@@ -372,15 +381,10 @@ def test_a_thin_limb_broken_into_pixels_by_noise_stays_with_the_subject() -> Non
 def test_noise_on_the_floor_does_not_chain_onto_the_subject() -> None:
     """The same pieces lying on the floor beside a foot (5 cm above it, too high for the
     floor fit): past the first rings they stay out, or floor noise would creep along the floor."""
-    z = np.zeros((K.height, K.width), np.float32)
-    body = flat_person()
+    z, body, pieces = person_and(slice(126, 128), slice(68, 110))
     strip = np.zeros(z.shape, bool)
     strip[126:128, 68:110] = True
-    z[body | strip] = 3.0
-    pieces = shattered(z, strip)
-    ray_x, ray_y = K.pixel_rays()
-    height = np.where(strip, 0.05, 1.0 - z * ray_y[:, None])
-    subject = segment_flat(z, height)
+    subject = segment_flat(z, on_floor=strip)
     assert np.array_equal(subject & body, body)
     assert subject[:, :72][pieces[:, :72]].all()  # the first rings take any piece
     assert not subject[:, 80:][pieces[:, 80:]].any()
@@ -411,19 +415,10 @@ def test_noise_just_off_a_wall_does_not_chain_onto_the_subject() -> None:
     """A person 0.3 m before a wall: the wall's noise pixels just off its plane, in pieces 2 px
     apart beside the person, join only in the first rings; past them, what lies within 15 cm of a
     background plane stays out, or each piece would join the last across the whole wall."""
-    z = np.zeros((K.height, K.width), np.float32)
-    body = flat_person()
-    noise = np.zeros(z.shape, bool)
-    noise[40:60, 76:130] = True
-    z[body] = 3.0
-    z[noise] = 3.32  # its pieces 0.12 m nearer: 0.1 m off the plane
-    pieces = shattered(z, noise)
-    z[noise & ~pieces] = 0.0  # the rest of the wall is on its plane: background already
-    ray_x, ray_y = K.pixel_rays()
-    cloud = np.stack([z * ray_x, z * ray_y[:, None], z])
+    z, body, pieces = person_and(slice(40, 60), slice(76, 130), 3.32)  # pieces 0.1 m off the plane
+    z[(z > 3.3)] = 0.0  # the rest of the wall is on its plane: background already
     wall = np.array([0.0, 0.0, -1.0, 3.3])  # z = 3.3, facing the camera
-    up = np.array([0.0, -1.0, 0.0])
-    subject = _segment(cloud, 1.0 - cloud[1], z > 0, K, PARAMS, None, up, True, (wall,))
+    subject = segment_flat(z, walls=(wall,))
     assert np.array_equal(subject & body, body)
     assert subject[:, :80][pieces[:, :80]].all()  # the first rings take any piece
     assert not subject[:, 90:][pieces[:, 90:]].any()

@@ -453,7 +453,7 @@ def _segment(
     previous_centroid: np.ndarray | None,
     up: np.ndarray,
     has_floor: bool,
-    walls: tuple[np.ndarray, ...] = (),
+    walls: tuple[np.ndarray, ...],
 ) -> np.ndarray:
     """The subject's pixels among `mask`: the best plausible component and what belongs to it.
 
@@ -492,13 +492,13 @@ def _segment(
             best, best_score = label, score
     subject = components == best if best else np.zeros(mask.shape, bool)
     if best:
-        flat = components.ravel()
-        sizes = np.maximum(np.bincount(flat, None, count), 1)
+        flat, sizes = components.ravel(), stats[:, cv2.CC_STAT_AREA]
         clear = (np.bincount(flat, height.ravel(), count) > _CLEAR_M * sizes
                  if has_floor else np.ones(count, bool))  # fmt: skip
         for wall in walls:
             clear &= np.bincount(flat, _plane_distance(cloud, wall).ravel(), count) > _CLEAR_M * sizes
-        _merge_neighbours(subject, components, count, z, params.merge_behind_m, clear)
+        limb_like = clear & (sizes >= _LIMB_MIN_PX) & (sizes <= _LIMB_MAX_SHARE * sizes[best])
+        _merge_neighbours(subject, components, count, z, params.merge_behind_m, clear, limb_like)
         _grow_continuous(subject, cut, z, jump)
     return subject
 
@@ -519,19 +519,17 @@ def _far_side_of_jumps(z: np.ndarray, mask: np.ndarray, jump: float) -> np.ndarr
 
 def _merge_neighbours(
     subject: np.ndarray, components: np.ndarray, count: int, z: np.ndarray, merge_behind_m: float,
-    clear: np.ndarray,
+    clear: np.ndarray, limb_like: np.ndarray,
 ) -> None:
     """Add (in place) components next to the subject that are in front of or just behind it.
 
     Where a component's pixels come within 2 px of the subject, their depth is compared with the
     subject's mean depth around them; a component joins if on average it is nearer, or farther by
-    at most merge_behind_m (_LIMB_BEHIND_M for a limb-sized one). All components are judged at
-    once: sensor noise makes hundreds. After _MERGE_ROUNDS rings, only components `clear`
-    (count,) of the floor and the walls keep joining.
+    at most merge_behind_m (_LIMB_BEHIND_M for those `limb_like`, (count,)). All components are
+    judged at once: sensor noise makes hundreds. After _MERGE_ROUNDS rings, only components
+    `clear` (count,) of the floor and the walls keep joining.
     """
     flat_labels, flat_z = components.ravel(), z.ravel()
-    sizes = np.bincount(flat_labels, None, count)
-    limb_like = clear & (sizes >= _LIMB_MIN_PX) & (sizes <= _LIMB_MAX_SHARE * subject.sum())
     for round_ in range(_MERGE_ROUNDS + _LIMB_ROUNDS):
         near_count = _window_sum(subject.astype(np.float32))
         near_sum = _window_sum(np.where(subject, z, np.float32(0)))
