@@ -81,22 +81,6 @@ def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
     return float(bad.sum() / max(int(present.sum()), 1))
 
 
-# The start's body fit: what it changes and the one step either way it tries.
-_BODY_STEPS: tuple[tuple[str, tuple[float, float]], ...] = (
-    ("scale", (0.95, 1.05)), ("arms", (0.92, 1.08)), ("legs", (0.94, 1.06)), ("girths", (0.9, 1.1)))
-
-
-def _stepped(shape: BodyShape, kind: str, factor: float) -> BodyShape:
-    """`shape` with one of the body fit's steps applied."""
-    if kind == "scale":
-        return shape.scaled(factor)
-    if kind == "arms":
-        return shape.with_limbs(arm_factor=factor)
-    if kind == "legs":
-        return shape.with_limbs(leg_factor=factor)
-    return shape.with_limb_girths(factor)
-
-
 class Tracker:
     """Tracks one person through a sequence of frames; holds the pose, velocity and body."""
 
@@ -466,22 +450,30 @@ class Tracker:
                             best.tried_scores + won.tried_scores)  # fmt: skip
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
-        """For overall size, then arm and leg lengths, then limb girths: climb the body as it is
-        and one step either way, from the same pose with the same effort, and keep the best of
-        the three. (Judged against the pose before the climb instead, a step was credited with
-        the climb's own gain, and a step down followed by one up from there were both kept.)
-        Only one step each way: a pose still wrong at the start favours a smaller body, which
-        would otherwise shrink without end."""
-        for kind, factors in _BODY_STEPS:
-            base, start = self.model.shape, best.state
-            tried: list[tuple[SearchResult, BodyShape]] = []
-            for factor in (1.0, *factors):
-                shape = base if factor == 1.0 else _stepped(base, kind, factor)
-                self._set_shape(shape, lik)
-                tried.append((self._climb(lik, start, passes=2, scale=0.5), shape))
-            best, shape = max(tried, key=lambda t: t[0].score)
-            if shape is not tried[-1][1]:
-                self._set_shape(shape, lik)
+        """Try nearby overall scales, then arm and leg lengths and limb girths; keep whatever fits
+        best. Only one step each way: a pose still wrong at the start favours a smaller body,
+        which would otherwise shrink without end."""
+        base = self.model.shape
+        trials: list[tuple[str, float]] = [("scale", f) for f in (0.95, 1.05)]
+        trials += [("arms", f) for f in (0.92, 1.08)] + [("legs", f) for f in (0.94, 1.06)]
+        trials += [("girths", f) for f in (0.9, 1.1)]
+        for kind, factor in trials:
+            if kind == "scale":
+                shape = base.scaled(factor)
+            elif kind == "arms":
+                shape = base.with_limbs(arm_factor=factor)
+            elif kind == "girths":
+                shape = base.with_limb_girths(factor)
+            else:
+                shape = base.with_limbs(leg_factor=factor)
+            previous_model = self.model
+            self._set_shape(shape, lik)
+            r = self._climb(lik, best.state, passes=2, scale=0.5)
+            if r.score > best.score:
+                best, base = r, shape
+            else:
+                self.model = previous_model
+                lik.set_mesh(self.model.tracking_mesh)
         return best
 
     def _set_shape(self, shape: BodyShape, lik: DepthLikelihood) -> None:
