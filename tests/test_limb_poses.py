@@ -1,6 +1,5 @@
 """Canonical limb poses: the start's arm poses cover where an arm can be, and an automatic start
-finds a raised forearm by climbing each limb again from them; the start's body fit takes slim
-and stout limbs."""
+finds a raised forearm by climbing each limb again from them."""
 
 from __future__ import annotations
 
@@ -14,7 +13,6 @@ from tracker.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, arm_joints
 from tracker.params import TrackerParams
 from tracker.recording import load_recording, save_recording
 from tracker.render import Camera, ErrorModel, make_renderer
-from tracker.shape import BodyShape
 from tracker.synth import Scene, SensorModel, plane_depths
 from tracker.tracker import Tracker
 
@@ -126,34 +124,3 @@ def test_restarts_while_tracking_find_the_limb_a_start_missed(tmp_path: Path) ->
         errors[every] = [float(np.linalg.norm(j[wrist] - gt[wrist])) for j in joints]
     assert errors[1][0] > 0.3 and errors[1][2] < 0.06
     assert min(errors[0]) > 0.3
-
-
-def standing_recording(path: Path, shape: BodyShape) -> None:
-    """One frame of a person of `shape` standing 3.2 m away, arms a little out from the body."""
-    model = BodyModel(shape)
-    state = model.standing_state(position=(0.0, 0.07, 3.2), yaw=0.0)
-    for side, sign in (("l", 1.0), ("r", -1.0)):
-        state[dof_index(f"{side}_shoulder.rz")] = 0.4 * sign
-    renderer = make_renderer(CAMERA, ErrorModel(), "gl", batch=1)
-    renderer.set_mesh(model.display_mesh)
-    body = renderer.render_depth(model.skin_matrices(state[None]))[0]
-    renderer.close()
-    background = plane_depths(Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5), CAMERA)
-    depth = np.where((body > 0) & (body < background), body, background)
-    save_recording(path, depth=np.round(depth * 1000).astype(np.uint16)[None], intrinsics=SENSOR.intrinsics(),
-                   timestamps=np.zeros(1), meta={"sensor": "test", "fps": 25.0, "source": "test"})
-
-
-@pytest.mark.parametrize("factor", [0.85, 1.15])
-def test_the_start_fits_slim_and_stout_limbs(tmp_path: Path, factor: float) -> None:
-    """The start's body fit takes the limb girths a step toward the person's, both ways."""
-    shape = BodyShape().with_limb_girths(factor)
-    standing_recording(tmp_path / "stand.npz", shape)
-    params = TrackerParams.from_dict({"init": {"limb_restarts": 0}, "evidence": {"use": False}})
-    tracker = Tracker(params)
-    tracker.step(load_recording(tmp_path / "stand.npz").frame(0))
-    fitted = tracker.model.shape
-    tracker.close()
-    # Girth per unit of height, against the default proportions: the fit has one step (10%).
-    ratio = (fitted.forearm_girth / fitted.height) / (BodyShape().forearm_girth / BodyShape().height)
-    assert ratio == pytest.approx(0.9 if factor < 1 else 1.1, abs=0.02)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import cv2
@@ -28,7 +28,15 @@ from tracker.track import STAGES, track_recording
 
 def bench_shape() -> BodyShape:
     """The benchmark's subject: 8% taller than the default, limbs 10% slimmer."""
-    return BodyShape().scaled(1.08).with_limb_girths(0.9)
+    s = BodyShape().scaled(1.08)
+    slim = 0.9
+    return replace(
+        s,
+        upper_arm_girth=s.upper_arm_girth * slim, forearm_girth=s.forearm_girth * slim,
+        wrist_girth=s.wrist_girth * slim, thigh_girth=s.thigh_girth * slim,
+        knee_girth=s.knee_girth * slim, calf_girth=s.calf_girth * slim,
+        ankle_girth=s.ankle_girth * slim,
+    )
 
 
 def clip_specs(motion_dir: Path, seconds: float) -> list[ClipSpec]:

@@ -450,20 +450,17 @@ class Tracker:
                             best.tried_scores + won.tried_scores)  # fmt: skip
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
-        """Try nearby overall scales, then arm and leg lengths and limb girths; keep whatever fits
-        best. Only one step each way: a pose still wrong at the start favours a smaller body,
-        which would otherwise shrink without end."""
+        """Try nearby overall scales, then arm and leg lengths; keep whatever fits best. Only one
+        step each way: a pose still wrong at the start favours a smaller body, which would
+        otherwise shrink without end."""
         base = self.model.shape
         trials: list[tuple[str, float]] = [("scale", f) for f in (0.95, 1.05)]
         trials += [("arms", f) for f in (0.92, 1.08)] + [("legs", f) for f in (0.94, 1.06)]
-        trials += [("girths", f) for f in (0.9, 1.1)]
         for kind, factor in trials:
             if kind == "scale":
                 shape = base.scaled(factor)
             elif kind == "arms":
                 shape = base.with_limbs(arm_factor=factor)
-            elif kind == "girths":
-                shape = base.with_limb_girths(factor)
             else:
                 shape = base.with_limbs(leg_factor=factor)
             previous_model = self.model
