@@ -381,9 +381,10 @@ def test_a_thin_limb_broken_into_pixels_by_noise_stays_with_the_subject() -> Non
 def test_noise_on_the_floor_does_not_chain_onto_the_subject() -> None:
     """The same pieces lying on the floor beside a foot (5 cm above it, too high for the
     floor fit): past the first rings they stay out, or floor noise would creep along the floor."""
-    z, body, pieces = person_and(slice(126, 128), slice(68, 110))
+    rows, cols = slice(126, 128), slice(68, 110)
+    z, body, pieces = person_and(rows, cols)
     strip = np.zeros(z.shape, bool)
-    strip[126:128, 68:110] = True
+    strip[rows, cols] = True
     subject = segment_flat(z, on_floor=strip)
     assert np.array_equal(subject & body, body)
     assert subject[:, :72][pieces[:, :72]].all()  # the first rings take any piece
