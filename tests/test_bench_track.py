@@ -38,6 +38,33 @@ def test_compare_table_puts_both_trackers_side_by_side() -> None:
     assert lines[-1].startswith("| **all** | 80 | | 0.700 | 0.825 | 60.0 | 35.0 |")
 
 
+def test_noise_renderings_are_summed_up_per_recording() -> None:
+    """Several noise renderings of one clip: a row each, and a table of their means, the range of
+    combined minus model-based and how often combined is not behind."""
+    rows = [_row("walk", 0.80, 0.90), _row("walk", 0.85, 0.84), _row("walk", 0.90, 0.95),
+            _row("reach", 0.60, 0.75)]
+    for k, row in enumerate(rows[:3]):
+        row["noise"] = k
+    summary = {name: _overall(rows, name) for name in ("model_based", "combined")}
+    lines = compare_table(rows, summary).splitlines()
+    assert lines[3].startswith("| walk (noise 1) | 40 | 1.20 | 0.850 | 0.840 |")
+    assert lines[2].startswith("| walk | 40 |") and lines[5].startswith("| reach | 40 |")
+    assert "| walk | 3 | 0.850 | 0.897 | -0.010 .. +0.100 | 2 of 3 |" in lines
+    assert "| reach | 1 | 0.600 | 0.750 | +0.150 .. +0.150 | 1 of 1 |" in lines
+    assert "noise" not in compare_table(rows[3:], summary)  # one rendering each: no second table
+
+
+def test_noise_variants_change_only_the_seed() -> None:
+    from tracker.bench_track import _spec_key, noise_variant
+    from tracker.synth import ClipSpec
+
+    spec = ClipSpec("max_131_01.bvh", start_s=0.5, duration_s=4.0, seed=107, amplitude=False)
+    assert noise_variant(spec, 0) is spec
+    other = noise_variant(spec, 2)
+    assert other.seed == spec.seed + 2000 and other.scene == spec.scene and other.clip == spec.clip
+    assert _spec_key(other) != _spec_key(spec)
+
+
 def test_single_tracker_table_reads_the_tracker_rows() -> None:
     """Without --compare each row holds one tracker's numbers under "tracker"."""
     rows = []

@@ -225,7 +225,8 @@ def _cmd_bench(args: argparse.Namespace) -> None:
             result = merge_compare(out_dir, [Path(d) for d in args.merge])
         else:
             result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
-                                     seconds=args.clip_seconds, clips=args.clip, compare=args.compare)
+                                     seconds=args.clip_seconds, clips=args.clip, compare=args.compare,
+                                     noise_seeds=args.noise_seeds)
     if args.json:
         print(json.dumps(result, indent=2))
 
@@ -311,6 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--params", help="track: parameter JSON")
     bench.add_argument("--compare", action="store_true",
                        help="track: model-based against combined on every recording, and a plot")
+    bench.add_argument("--noise-seeds", type=int, default=1, metavar="K",
+                       help="track: render each clip K times, each with its own sensor noise")
     bench.add_argument("--merge", nargs="+", metavar="DIR",
                        help="track: combine the --compare runs written to these --out-dir folders")
     bench.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))

@@ -4,6 +4,9 @@ Each clip becomes a synthetic recording of a body that is not the tracker's defa
 slimmer limbs), so the automatic body fit is part of what is measured. Recordings are cached
 by their specification; results go to JSON and a Markdown table. `--compare` runs every
 recording model-based and combined side by side and plots the hardest one's per-frame error.
+`--noise-seeds K` renders each clip K times with another realisation of the sensor's noise: the
+hill climber turns a few pixels' difference into a point of P@10cm, so one run per recording
+cannot tell two trackers apart there, the mean over several can.
 """
 
 from __future__ import annotations
@@ -96,29 +99,40 @@ def variants(params: TrackerParams, compare: bool) -> dict[str, TrackerParams]:
             "combined": params.replace_path("evidence.use", True)}
 
 
+def noise_variant(spec: ClipSpec, k: int) -> ClipSpec:
+    """The clip's k-th rendering: the same motion, scene and subject, the sensor's noise drawn
+    from another seed (k = 0 is the clip as it is)."""
+    return spec if k == 0 else replace(spec, seed=spec.seed + 1000 * k)
+
+
 def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seconds: float = 4.0,
-                    clips: list[str] | None = None, compare: bool = False) -> dict:
+                    clips: list[str] | None = None, compare: bool = False, noise_seeds: int = 1) -> dict:
     """Generate (or reuse) each clip's recording, track it, evaluate it; write JSON and Markdown.
     With `compare`, each recording is tracked model-based and combined, and the per-frame error
-    of the recording model-based does worst on is plotted."""
+    of the recording model-based does worst on is plotted. With `noise_seeds` > 1, each clip is
+    rendered and tracked that many times, each with its own noise (see `noise_variant`)."""
+    if noise_seeds < 1:
+        raise ValueError(f"noise_seeds must be at least 1, not {noise_seeds}")
     out_dir.mkdir(parents=True, exist_ok=True)
     cache = out_dir / "recordings"
     cache.mkdir(exist_ok=True)
     trackers = variants(params, compare)
     rows: list[dict] = []
     report = _write_report(out_dir, rows, trackers, params, compare)
-    for spec in clip_specs(motion_dir, seconds):
-        if clips and Path(spec.clip).stem not in clips:
-            continue
+    runs = [(spec, k) for spec in clip_specs(motion_dir, seconds) for k in range(noise_seeds)
+            if not clips or Path(spec.clip).stem in clips]
+    for clip_spec, k in runs:
+        spec = noise_variant(clip_spec, k)
         path = cache / f"{Path(spec.clip).stem}-{_spec_key(spec)}.npz"
         if not path.exists():
             generate(spec, motion_dir, path)
         rec = load_recording(path)
-        row = {"recording": Path(spec.clip).stem, "frames": len(rec), "joint_speed_m_s": joint_speed(rec)}
+        row = {"recording": Path(spec.clip).stem, "noise": k, "frames": len(rec),
+               "joint_speed_m_s": joint_speed(rec)}
         for name, p in trackers.items():
             row[name] = _track_one(rec, p)
         rows.append(row)
-        print(f"{row['recording']:<36} " + "  ".join(
+        print(f"{_label(row):<36} " + "  ".join(
             f"{name} P@10cm {row[name]['p_at_10cm']:.3f} {row[name]['mean_error_mm']:6.1f} mm "
             f"{row[name]['fps']:.2f} fps" for name in trackers), flush=True)
         report = _write_report(out_dir, rows, trackers, params, compare)  # after each: runs are long
@@ -132,7 +146,8 @@ def merge_compare(out_dir: Path, parts: list[Path]) -> dict:
     """One comparison from several runs' compare.json (runs split over clips to use more cores):
     rows in clip order, the overall scores, the table and the plot of the hardest recording."""
     reports = [json.loads((Path(d) / "compare.json").read_text()) for d in parts]
-    rows = sorted((r for rep in reports for r in rep["rows"]), key=lambda r: r["recording"])
+    rows = sorted((r for rep in reports for r in rep["rows"]),
+                  key=lambda r: (r["recording"], r.get("noise", 0)))
     params = TrackerParams.from_dict(reports[0]["params"])
     out_dir.mkdir(parents=True, exist_ok=True)
     report = _write_report(out_dir, rows, variants(params, True), params, True)
@@ -163,19 +178,45 @@ def _overall(rows: list[dict], name: str) -> dict:
     }
 
 
+def _label(row: dict) -> str:
+    """A row's name in tables: the recording, and which noise rendering where not the first."""
+    k = row.get("noise", 0)
+    return row["recording"] if k == 0 else f"{row['recording']} (noise {k})"
+
+
 def compare_table(rows: list[dict], summary: dict) -> str:
-    """Model-based against combined per recording, as Markdown."""
+    """Model-based against combined per recording, as Markdown; with several noise renderings
+    of a recording, also each recording's mean over them (`noise_table`)."""
     lines = ["| recording | frames | joint speed (m/s) | P@10cm model-based | P@10cm combined | "
              "mean mm model-based | mean mm combined | frames/s combined | accepted/frame |",
              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for r in rows:
         mb, co = r["model_based"], r["combined"]
-        lines.append(f"| {r['recording']} | {r['frames']} | {r['joint_speed_m_s']:.2f} | "
+        lines.append(f"| {_label(r)} | {r['frames']} | {r['joint_speed_m_s']:.2f} | "
                      f"{mb['p_at_10cm']:.3f} | {co['p_at_10cm']:.3f} | {mb['mean_error_mm']:.1f} | "
                      f"{co['mean_error_mm']:.1f} | {co['fps']:.2f} | {co['accepted_per_frame']:.2f} |")
     mb, co = summary["model_based"], summary["combined"]
     lines.append(f"| **all** | {mb['frames']} | | {mb['p_at_10cm']:.3f} | {co['p_at_10cm']:.3f} | "
                  f"{mb['mean_error_mm']:.1f} | {co['mean_error_mm']:.1f} | | |")
+    table = "\n".join(lines) + "\n"
+    if any(r.get("noise", 0) for r in rows):
+        table += "\n" + noise_table(rows)
+    return table
+
+
+def noise_table(rows: list[dict]) -> str:
+    """Per recording over its noise renderings: mean P@10cm of each tracker, the range of
+    combined minus model-based, and in how many combined is at least as good."""
+    lines = ["| recording | renderings | P@10cm model-based (mean) | P@10cm combined (mean) | "
+             "combined - model-based (min .. max) | combined >= model-based |",
+             "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for name in dict.fromkeys(r["recording"] for r in rows):
+        mine = [r for r in rows if r["recording"] == name]
+        mb = np.array([r["model_based"]["p_at_10cm"] for r in mine])
+        co = np.array([r["combined"]["p_at_10cm"] for r in mine])
+        diff = co - mb
+        lines.append(f"| {name} | {len(mine)} | {mb.mean():.3f} | {co.mean():.3f} | "
+                     f"{diff.min():+.3f} .. {diff.max():+.3f} | {int((diff >= 0).sum())} of {len(mine)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -223,7 +264,7 @@ def markdown_table(rows: list[dict], summary: dict) -> str:
              "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for row in rows:
         r = row["tracker"]
-        lines.append(f"| {row['recording']} | {row['frames']} | {r['p_at_10cm']:.3f} | "
+        lines.append(f"| {_label(row)} | {row['frames']} | {r['p_at_10cm']:.3f} | "
                      f"{r['mean_error_mm']:.1f} | {r['fps']:.2f} | {r['hypotheses_per_frame']:.0f} |")
     lines.append(f"| **all** | {summary['frames']} | {summary['p_at_10cm']:.3f} | "
                  f"{summary['mean_error_mm']:.1f} | | |")
