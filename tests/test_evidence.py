@@ -6,7 +6,7 @@ import pytest
 from tracker.association import associate, matched_support, support
 from tracker.body import DOFS, JOINT_NAMES, BodyModel, dof_index
 from tracker.detect import Detection
-from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate
+from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate, span_distance
 from tracker.likelihood import DepthLikelihood
 from tracker.params import EvidenceParams, LikelihoodParams, SearchParams
 from tracker.recording import Intrinsics
@@ -151,6 +151,32 @@ def test_switches_prune_and_threshold(model: BodyModel) -> None:
     assert [o.status for o in out.outcomes] == ["rejected"] and calls == ["head"]
     out = associate(model, [strong], state, 0.0, climb, EvidenceParams(prune=False, max_candidates=0))
     assert [o.status for o in out.outcomes] == ["ignored"]
+
+
+def test_a_hand_seen_at_the_wrist_is_tried_as_that_hand_only(model: BodyModel) -> None:
+    """The extremum of a curled or foreshortened hand lies near the wrist, 12 cm from the hand's
+    anchor: too far to count as explained, it is tried as the hand whose span (wrist to
+    fingertip) it lies on, not also as the other hand."""
+    state = model.standing_state(position=(0.0, 0.1, 3.0))
+    left = anchors(model)["hand"][0]
+    wrist = model.joints(state[None])[0][JOINT_NAMES.index("left_wrist")]
+    seen = wrist - 0.03 * wrist / np.linalg.norm(wrist)  # the wrist's surface, towards the camera
+    assert np.linalg.norm(anchor_positions(model, state[None], left)[0] - seen) > 0.1
+    assert span_distance(model, state, left, seen) < 0.02
+    calls = []
+
+    def climb(start, anchor, backing):
+        calls.append(anchor.name)
+        from tracker.search import SearchResult
+
+        return SearchResult(start, -1e9, [-1e9], 1)
+
+    out = associate(model, [_detection("hand", seen)], state, 0.0, climb, EvidenceParams())
+    assert [(o.status, o.part) for o in out.outcomes] == [("rejected", "l_hand")] and calls == ["l_hand"]
+    far = seen + np.array([0.0, 0.0, -0.25])  # off both hands' spans: tried as either
+    calls.clear()
+    associate(model, [_detection("hand", far)], state, 0.0, climb, EvidenceParams())
+    assert sorted(calls) == ["l_hand", "r_hand"]
 
 
 def test_detections_at_the_image_border_are_ignored(model: BodyModel, raised_arm) -> None:

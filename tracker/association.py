@@ -1,11 +1,12 @@
 """Data association: which detections to believe, and for which part.
 
-Detections carry only a position and a class. Those the current estimate already explains
-(its part is near) are pruned; the rest are expanded into correspondences (a hand detection may
-be either hand). Then, one detection at a time, the pose is moved to it by evidence propagation
-for each of its correspondences, hill-climbed from there, and the best of them kept only if the
-full objective beats the best so far (by a margin, so that noise-level gains do not move limbs),
-so a false detection (on the floor, on the torso) costs a few hypotheses and changes nothing.
+Detections carry only a position and a class. Those the current estimate already explains (its
+part is near) are pruned; the rest are expanded into correspondences (a hand detection may be
+either hand, unless it lies on one hand's wrist-to-fingertip span). Then, one detection at a
+time, the pose is moved to it by evidence propagation for each of its correspondences, hill
+climbed from there, and the best of them kept only if the full objective beats the best so far
+(by a margin, so that noise-level gains do not move limbs), so a false detection (on the floor,
+on the torso) costs a few hypotheses and changes nothing.
 
 States are judged by the depth objective plus the detections' support: each detection
 its part explains (within the pruning radius, Gaussian falloff) adds `support_nats` times its
@@ -24,7 +25,14 @@ import numpy as np
 
 from tracker.body import BodyModel
 from tracker.detect import Detection
-from tracker.evidence import Anchor, anchor_group_positions, anchor_positions, anchors, propagate
+from tracker.evidence import (
+    Anchor,
+    anchor_group_positions,
+    anchor_positions,
+    anchors,
+    propagate,
+    span_distance,
+)
 from tracker.params import EvidenceParams
 from tracker.search import Objective, SearchResult
 
@@ -112,6 +120,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
             out.status, out.part = "pruned", ranked[0][1].name
             explained.add(ranked[0][1].name)
             continue
+        ranked = _on_span(model, det, best, ranked, params)
         # Every correspondence of the detection starts from the same best state; the one that
         # scores most is kept if it beats that state. (Keeping the first that beats it, the
         # nearest hand, put a hidden left hand on the right hand's detection while the right
@@ -184,6 +193,20 @@ def matched_support(weights: np.ndarray) -> np.ndarray:
         if len(taken) == len(set(taken)):
             best = np.maximum(best, sum(padded[:, i, c] for i, c in enumerate(choice)))
     return best
+
+
+def _on_span(model: BodyModel, det: Detection, pose: np.ndarray, ranked: list[tuple[float, Anchor]],
+             params: EvidenceParams) -> list[tuple[float, Anchor]]:
+    """The correspondences worth trying: only the part whose span (a hand's wrist to fingertip)
+    the detection lies on, where there is one. A hand seen curled or foreshortened puts its
+    extremum near the wrist, far from the anchor; offered to the other hand as well, it drew that
+    hand, lost elsewhere, onto this one."""
+    position = np.asarray(det.position)
+    near = sorted((span_distance(model, pose, a, position), i) for i, (_, a) in enumerate(ranked)
+                  if a.span is not None)
+    if near and near[0][0] < _radius(det, params):
+        return [ranked[near[0][1]]]
+    return ranked
 
 
 def _radius(det: Detection, params: EvidenceParams) -> float:

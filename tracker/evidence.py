@@ -32,6 +32,9 @@ class Anchor:
     part: int
     rest: np.ndarray
     surface_m: float
+    # Rest-pose ends of the stretch of the part a detection may lie anywhere on (the hand: wrist
+    # to fingertip, where a curled or foreshortened hand puts the extremum); None: the point.
+    span: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def anchors(model: BodyModel) -> dict[str, list[Anchor]]:
@@ -47,7 +50,7 @@ def anchors(model: BodyModel) -> dict[str, list[Anchor]]:
         wrist = sk.landmarks[f"{word}_wrist"][1]
         tip = sk.ends[f"{side}_fingertip"]
         hand = wrist + 0.12 * (tip - wrist) / np.linalg.norm(tip - wrist)
-        out["hand"].append(Anchor("hand", f"{side}_hand", PARTS[f"{side}_hand"], hand, 0.03))
+        out["hand"].append(Anchor("hand", f"{side}_hand", PARTS[f"{side}_hand"], hand, 0.03, (wrist, tip)))
         ankle = sk.landmarks[f"{word}_ankle"][1]
         foot = ankle + np.array([0.0, -0.03, 0.09])
         out["foot"].append(Anchor("foot", f"{side}_foot", PARTS[f"{side}_foot"], foot, 0.03))
@@ -65,6 +68,18 @@ def anchor_group_positions(model: BodyModel, states: np.ndarray, group: list[Anc
     p = model.points_on_parts(states, np.array([a.part for a in group]), np.array([a.rest for a in group]))
     surface = np.array([a.surface_m for a in group])[None, :, None]
     return p - surface * p / np.linalg.norm(p, axis=-1, keepdims=True)
+
+
+def span_distance(model: BodyModel, state: np.ndarray, anchor: Anchor, position: np.ndarray) -> float:
+    """How far a detection at `position` is from the stretch of the part the anchor stands for in
+    `state` (m): its span, seen from the camera like the anchor, or the anchor where it has none."""
+    if anchor.span is None:
+        return float(np.linalg.norm(anchor_positions(model, state[None], anchor)[0] - position))
+    ends = model.points_on_parts(state[None], np.array([anchor.part] * 2), np.array(anchor.span))[0]
+    ends = ends - anchor.surface_m * ends / np.linalg.norm(ends, axis=-1, keepdims=True)
+    axis = ends[1] - ends[0]
+    t = float(np.clip(np.dot(position - ends[0], axis) / np.dot(axis, axis), 0.0, 1.0))
+    return float(np.linalg.norm(ends[0] + t * axis - position))
 
 
 def chain_dofs(part: int) -> list[int]:
