@@ -99,6 +99,26 @@ def test_a_helper_that_dies_loses_nothing(body_scene: dict, caplog: pytest.LogCa
         np.testing.assert_allclose(after, s["single"]["whole"], rtol=1e-5, atol=1e-3)
 
 
+def test_a_helper_whose_parent_is_gone_exits_quietly() -> None:
+    """Killing the app while its helper starts must not leave a traceback on the terminal: the
+    helper's answer finds no one to read it and the helper just ends."""
+    import socket
+    import subprocess
+    import sys
+    from multiprocessing.connection import Connection
+
+    ours, theirs = socket.socketpair()
+    helper = subprocess.Popen([sys.executable, "-m", "tracker.render_pool", str(theirs.fileno())],
+                              pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True)
+    theirs.close()
+    conn = Connection(ours.detach())
+    conn.send(("init", CAMERA, MODEL, 16, True))
+    conn.close()  # gone before the helper's "ready"
+    _, err = helper.communicate(timeout=60)
+    assert helper.returncode == 0 and "Traceback" not in err, err
+
+
 def test_closing_stops_the_helper_processes(body_scene: dict) -> None:
     r = _pooled(body_scene)
     r.errors(body_scene["body"].skin_matrices(body_scene["states"]))

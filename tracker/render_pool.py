@@ -194,8 +194,13 @@ def _serve(fd: int) -> None:
                 conn.send(("ok", renderer.errors(message[1])))
             elif kind == "moving":
                 conn.send(("ok", renderer.errors_moving(*message[1:])))
+        except (BrokenPipeError, ConnectionResetError):
+            break  # the parent is gone (stopped or killed mid-call): nobody to answer
         except Exception as exc:  # noqa: BLE001 - reported to the parent, which scores it instead
-            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            try:
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            except OSError:
+                pass  # the parent is gone as well
             break
     if renderer is not None:
         renderer.close()
