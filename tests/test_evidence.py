@@ -132,16 +132,23 @@ def test_a_false_detection_is_rejected(model: BodyModel, raised_arm, where: str)
     assert np.array_equal(out.state, truth) and out.score == start
 
 
+def _failing_climb(calls: list[str]):
+    """A climb that records which part it was asked to move and scores far below any start."""
+
+    def climb(start, anchor, backing):
+        from tracker.search import SearchResult
+
+        calls.append(anchor.name)
+        return SearchResult(start, -1e9, [-1e9], 1)
+
+    return climb
+
+
 def test_switches_prune_and_threshold(model: BodyModel) -> None:
     state = model.standing_state(position=(0.0, 0.1, 3.0))
     head = anchor_positions(model, state[None], anchors(model)["head"][0])[0]
-    calls = []
-
-    def climb(start, anchor, backing):
-        calls.append(anchor.name)
-        from tracker.search import SearchResult
-
-        return SearchResult(start, -1e9, [-1e9], 1)
+    calls: list[str] = []
+    climb = _failing_climb(calls)
 
     weak = _detection("head", head, score=0.2)
     strong = _detection("head", head + 0.01)
@@ -163,13 +170,8 @@ def test_a_hand_seen_at_the_wrist_is_tried_as_that_hand_only(model: BodyModel) -
     seen = wrist - 0.03 * wrist / np.linalg.norm(wrist)  # the wrist's surface, towards the camera
     assert np.linalg.norm(anchor_positions(model, state[None], left)[0] - seen) > 0.1
     assert span_distance(model, state, left, seen) < 0.02
-    calls = []
-
-    def climb(start, anchor, backing):
-        calls.append(anchor.name)
-        from tracker.search import SearchResult
-
-        return SearchResult(start, -1e9, [-1e9], 1)
+    calls: list[str] = []
+    climb = _failing_climb(calls)
 
     out = associate(model, [_detection("hand", seen)], state, 0.0, climb, EvidenceParams())
     assert [(o.status, o.part) for o in out.outcomes] == [("rejected", "l_hand")] and calls == ["l_hand"]
