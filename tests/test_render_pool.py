@@ -99,9 +99,11 @@ def test_a_helper_that_dies_loses_nothing(body_scene: dict, caplog: pytest.LogCa
         np.testing.assert_allclose(after, s["single"]["whole"], rtol=1e-5, atol=1e-3)
 
 
-def test_a_helper_whose_parent_is_gone_exits_quietly() -> None:
+@pytest.mark.parametrize("when", ["before its answer", "with its answer unread"])
+def test_a_helper_whose_parent_is_gone_exits_quietly(when: str) -> None:
     """Killing the app while its helper starts must not leave a traceback on the terminal: the
-    helper's answer finds no one to read it and the helper just ends."""
+    helper's answer finds no one to read it, or its next read finds the connection reset, and
+    the helper just ends."""
     import socket
     import subprocess
     import sys
@@ -114,7 +116,9 @@ def test_a_helper_whose_parent_is_gone_exits_quietly() -> None:
     theirs.close()
     conn = Connection(ours.detach())
     conn.send(("init", CAMERA, MODEL, 16, True))
-    conn.close()  # gone before the helper's "ready"
+    if when == "with its answer unread":
+        assert conn.poll(60)  # "ready" waits in the socket; closing now resets the connection
+    conn.close()
     _, err = helper.communicate(timeout=60)
     assert helper.returncode == 0 and "Traceback" not in err, err
 

@@ -177,8 +177,8 @@ def _serve(fd: int) -> None:
     while True:
         try:
             message = conn.recv()
-        except EOFError:
-            break
+        except (EOFError, ConnectionResetError):
+            break  # the parent closed its end, or was killed with a reply still unread
         kind = message[0]
         if kind == "stop":
             break
