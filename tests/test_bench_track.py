@@ -127,3 +127,25 @@ def test_runs_split_over_clips_merge_into_one_comparison(tmp_path: Path) -> None
     assert abs(report["overall"]["combined"]["p_at_10cm"] - (0.9 + 0.75 + 0.7) / 3) < 1e-12
     assert (tmp_path / "all" / "compare_error.png").exists()
     assert "| reach | 40 |" in (tmp_path / "all" / "compare.md").read_text()
+
+
+def test_call_costs_and_the_calls_of_a_tracked_frame() -> None:
+    from tracker.bench_calls import CALL_SIZES, call_pattern, floor_ms, markdown
+    from tracker.bench_speed import _first, call_costs
+    from tracker.recording import load_recording
+
+    costs = call_costs(seconds=0.5)
+    by_move = {c["move"]: c for c in costs}
+    assert set(by_move) == {"whole body", "arm", "forearm"}
+    for c in costs:
+        assert c["fixed_ms"] > 0 and c["per_hypothesis_ms"] > 0
+        assert c["call_ms"][str(CALL_SIZES[-1])] > c["call_ms"][str(CALL_SIZES[0])]
+    # A whole-body hypothesis draws every face; a forearm one a tenth of them.
+    assert by_move["whole body"]["per_hypothesis_ms"] > 2 * by_move["forearm"]["per_hypothesis_ms"]
+    rec = _first(load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz"), 3)
+    quick_start = {"evidence": {"use": False}, "init": {"fit_body": False, "limb_restarts": 0}}
+    pattern = call_pattern(rec, TrackerParams.from_dict(quick_start))
+    assert pattern["frames"] == 2
+    assert 20 < pattern["calls_per_frame"] < pattern["hypotheses_per_frame"]
+    assert pattern["search_ms"] > floor_ms(costs, pattern) > 0
+    assert "calls x smallest fixed cost" in markdown(costs, pattern)

@@ -1,12 +1,14 @@
 """`python -m tracker bench speed`: where the time goes, and what each speed lever buys and costs.
 
-Three parts; the renderer ones take turns window by window so that a busy machine slows
+Four parts; the renderer ones take turns window by window so that a busy machine slows
 every case alike:
 
 - renderer variants: hypotheses/s of one-at-a-time drawing (the naive baseline), batched
   whole-body drawing, and batched drawing of only the parts a search step moves (forearm, arm),
   each with whole-image tiles and with tiles cropped to what the batch can change;
 - scaling: hypotheses/s against image size and the tracking mesh's triangle count;
+- the cost of one scoring call, fixed and per hypothesis, and how many calls a tracked frame
+  makes (tracker.bench_calls): the floor they set under the search time;
 - tracker configurations: end-to-end frames/s (wall clock and CPU seconds per frame), median
   milliseconds per stage, hypotheses per frame, and P@10cm, on the first frames of recordings,
   so that a speed gain that costs accuracy shows.
@@ -23,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.bench_calls import CALL_SIZES, call_pattern
+from tracker.bench_calls import markdown as calls_markdown
 from tracker.bench_render import WINDOW_S, _camera, _window
 from tracker.body import DOFS, BodyModel, descendants, dof_index
 from tracker.evaluate import evaluate
@@ -150,6 +154,26 @@ def scaling(seconds: float = 2.0, batch: int = 48) -> list[dict]:
     return rows
 
 
+def call_costs(seconds: float = 2.0) -> list[dict]:
+    """Per kind of move (whole body, arm, forearm), the fixed and per-hypothesis milliseconds
+    of one call: a least-squares line through the best time of calls of each size in
+    CALL_SIZES (one process, cropped tiles, the still parts already drawn)."""
+    bench = _Bench(_camera(176, 144))
+    whole = bench.pool(frozenset(range(bench.body.n_parts)))
+    rows = []
+    for move, parts in _moves().items():
+        pool = whole if parts is None else bench.pool(parts)
+        rates = _take_turns([(bench.scorer(parts, True), pool, n) for n in CALL_SIZES], seconds)
+        call_ms = 1000.0 * np.array(CALL_SIZES) / rates
+        per_hypothesis, fixed = np.polyfit(CALL_SIZES, call_ms, 1)
+        rows.append({"move": move, "fixed_ms": round(float(fixed), 3),
+                     "per_hypothesis_ms": round(float(per_hypothesis), 3),
+                     "call_ms": {str(n): round(float(t), 3)
+                                 for n, t in zip(CALL_SIZES, call_ms, strict=True)}})
+    bench.close()
+    return rows
+
+
 def _first(rec: Recording, frames: int) -> Recording:
     n = min(frames, len(rec))
     return dataclasses.replace(
@@ -217,13 +241,19 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
         print(f"  {r['variant']:<36} {r['hypotheses_per_s']:8.0f} hyp/s  {r['speedup_vs_naive']:5.2f}x naive")
     print("scaling with image size and triangle count (cropped tiles, batch 48):")
     scale = scaling(seconds / 2)
+    print("cost of one scoring call (fixed + per hypothesis), and the calls of a tracked frame:")
+    costs = call_costs(seconds / 2)
+    first = next(iter(recs))
+    pattern = {"recording": first, **call_pattern(recs[first], params)}
+    calls_table = calls_markdown(costs, pattern)
+    print(calls_table, end="")
     print(f"tracker configurations, first {frames} frames of each recording:")
     rows = tracker_rates(recs, params)
-    report = {"renderer": render, "scaling": scale, "tracker": rows, "frames_per_recording": frames,
-              "params": params.to_dict()}
+    report = {"renderer": render, "scaling": scale, "call_costs": costs, "call_pattern": pattern,
+              "tracker": rows, "frames_per_recording": frames, "params": params.to_dict()}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "speed.json").write_text(json.dumps(report, indent=1))
-    (out_dir / "speed.md").write_text(markdown(report))
+    (out_dir / "speed.md").write_text(markdown(report) + "\n" + calls_table)
     return report
 
 

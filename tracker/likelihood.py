@@ -32,7 +32,8 @@ class DepthLikelihood:
         self.renderer: DepthRenderer = make_renderer(self.camera, self.error_model, backend, batch,
                                                      crop=params.crop, processes=processes)
         self.subject_pixels = 0
-        self.evaluated = 0
+        self.evaluated = 0  # hypotheses scored, and in how many calls (batches), so far
+        self.calls = 0
 
     def set_mesh(self, mesh: SkinnedMesh) -> None:
         self.renderer.set_mesh(mesh)
@@ -55,6 +56,7 @@ class DepthLikelihood:
         """Summed per-pixel errors (metres) of N poses; poses that differ from the `base` skin
         matrices only in the `moving` parts can say so, and the renderer draws the rest once."""
         self.evaluated += len(skin_matrices)
+        self.calls += 1
         if base is not None and moving is not None:
             return self.renderer.errors_moving(skin_matrices, base, moving)
         return self.renderer.errors(skin_matrices)
