@@ -19,17 +19,17 @@ CALL_SIZES = (1, 4, 16, 48)  # batch sizes whose call times the cost line is fit
 
 
 def call_pattern(recording: Recording, params: TrackerParams) -> dict:
-    """Scoring calls and hypotheses per tracked frame (the automatic start left out), median
-    over the recording's frames, with the median search time."""
+    """Scoring calls and hypotheses per tracked frame (automatic starts, the first and any
+    after a loss, left out), median over the recording's frames, with the median search time."""
     tracker = Tracker(params)
     calls, hypotheses, seconds = [], [], []
     try:
-        for i, frame in enumerate(recording):
+        for frame in recording:
             was = tracker.likelihood
             before = (was.calls, was.evaluated) if was is not None else (0, 0)
             result = tracker.step(frame)
             lik = tracker.likelihood
-            if i == 0 or lik is None or not result.has_estimate:
+            if lik is None or result.status in ("started", "no_subject"):
                 continue
             if lik is not was:  # made anew this frame: its counts are this frame's
                 before = (0, 0)
