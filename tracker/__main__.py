@@ -51,6 +51,25 @@ def _load_params(path: str | None):
         raise UserError(f"{path}: {exc}") from None
 
 
+def _variant(text: str) -> tuple[str, dict]:
+    """`NAME=JSON` of `bench association --variant` -> (name, evidence changes), checked."""
+    from tracker.bench_association import variant_params
+    from tracker.params import TrackerParams
+
+    name, sep, changes = text.partition("=")
+    try:
+        value = json.loads(changes) if sep else None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--variant {text!r}: not JSON after '=': {exc.msg}") from None
+    if not name or not isinstance(value, dict):
+        raise UserError(f"--variant {text!r}: give NAME={{\"evidence_parameter\": value, ...}}")
+    try:
+        variant_params(TrackerParams(), value)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise UserError(f"--variant {text!r}: {exc}") from None
+    return name, value
+
+
 def _cmd_track(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
@@ -207,6 +226,16 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), _load_params(args.params))
         print(markdown(result))
+    elif args.what == "association":
+        from tracker.bench_association import run_association_bench
+
+        if not args.recording:
+            raise UserError("bench association needs --recording R.npz (with ground truth)")
+        variants = dict(_variant(v) for v in args.variant) if args.variant else None
+        from tracker.recording import load_recording
+
+        recordings = {Path(r).stem: load_recording(r) for r in args.recording}
+        result = run_association_bench(out_dir, _load_params(args.params), recordings, variants)
     elif args.what == "speed":
         from tracker.bench_speed import run_speed_bench
 
@@ -300,13 +329,18 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_cmd_info)
 
     bench = sub.add_parser("bench", help="benchmarks that print and write JSON")
-    bench.add_argument("what", choices=("render", "track", "speed", "scenes", "quality"))
+    bench.add_argument("what", choices=("render", "track", "speed", "scenes", "quality", "association"))
     bench.add_argument("--out-dir", default=str(REPO / "bench_results"))
     bench.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
     bench.add_argument("--frames", type=int, default=20,
                        help="speed: frames of each recording; scenes: frames per scene")
     bench.add_argument("--recording", action="append",
-                       help="speed: a recording to use (repeatable; default: the bundled ones)")
+                       help="speed: a recording to use (repeatable; default: the bundled ones); "
+                            "association: a recording with ground truth (repeatable, required)")
+    bench.add_argument("--variant", action="append", metavar="NAME=JSON",
+                       help="association: evidence parameters to replay, e.g. "
+                            "'passes3={\"climb_passes\": 3}' (repeatable; default: the default "
+                            "and three changes tried before)")
     bench.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
     bench.add_argument("--clip", action="append", help="track: only this clip (file stem); repeatable")
     bench.add_argument("--params", help="track: parameter JSON")

@@ -26,7 +26,7 @@ from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
 from tracker.limb_poses import RESTART_LIBRARY, with_limb_poses
-from tracker.params import TrackerParams
+from tracker.params import EvidenceParams, TrackerParams
 from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.recording import Frame
 from tracker.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
@@ -245,10 +245,11 @@ class Tracker:
 
     def _associate(self, lik: DepthLikelihood, detections: list[Detection], result: SearchResult,
                    prior_fn: Objective | None, timings: dict[str, float],
-                   image_size: tuple[int, int]) -> Association:
+                   image_size: tuple[int, int], evidence: EvidenceParams | None = None) -> Association:
         """Prune, expand and test the detections against the climb's best pose (combined tracker);
-        with evidence off, the climb's result as it is."""
-        ep = self.params.evidence
+        with evidence off, the climb's result as it is. `evidence` replaces the tracker's own
+        evidence parameters (tracker.bench_association replays variants of them)."""
+        ep = self.params.evidence if evidence is None else evidence
         if not (ep.use and detections):
             return Association(result.state, result.score, [], 0)
         t = time.perf_counter()
