@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tracker.body import JOINT_NAMES, N_DOF, BodyModel, dof_index
-from tracker.end_moves import end_steps, held_root_steps
+from tracker.end_moves import end_steps
 from tracker.search import hill_climb, search_steps
 
 MODEL = BodyModel()
@@ -80,20 +80,3 @@ def test_end_moves_bring_a_hand_to_a_target_that_single_joints_reach_slowly() ->
     plain, with_end = climb(False), climb(True)
     assert with_end < 5.0  # mm
     assert plain > 15.0
-
-
-def test_a_held_root_move_shifts_the_trunk_and_leaves_the_bent_limbs_in_place() -> None:
-    state = _bent_pose()
-    steps = held_root_steps(MODEL, state, per_unit_m=1.0)
-    assert [len(step) for step in steps] == [1, 1, 1]
-    before = MODEL.joints(state[None])[0]
-    held = [JOINT_NAMES.index(n) for n in ENDS + MIDS]
-    trunk = [JOINT_NAMES.index(n) for n in ("pelvis", "chest", "neck", "head")]
-    for axis in (0, 2):  # sideways and in depth: bent limbs can take up the shift
-        (move,) = steps[axis]
-        after = MODEL.joints((state + 0.02 * move.direction)[None])[0]
-        expected = np.zeros(3)
-        expected[axis] = 0.02
-        assert np.abs(after[trunk] - before[trunk] - expected).max() < 1e-6
-        # Moved alone, the root would carry every one of them 2 cm.
-        assert np.linalg.norm(after[held] - before[held], axis=1).mean() < 0.006, axis
