@@ -64,9 +64,6 @@ class SearchParams:
     limb_poses: bool = param(True, help="try canonical arm and leg poses before climbing")
     end_reach_m: float = param(0.12, 0.0, 0.5, "m", "half-width of the coarse grid that moves a hand "
                                "or foot (the whole limb at once) along each axis while tracking; 0 = none")
-    trunk_shift_m: float = param(0.04, 0.0, 0.3, "m", "half-width of the coarse grid that moves the "
-                                 "root with every limb's elbow, knee, hand and foot held, while tracking; "
-                                 "0 = none")
     restart_every: int = param(0, 0, 100, "frames", "every this many frames climb one limb (in turn) "
                                "again from each of its spread canonical poses; 0 = never")
     recover_px: int = param(30, 0, 2000, "px", "climb limbs again from the canonical poses through "
