@@ -228,12 +228,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         print(markdown(result))
     elif args.what == "association":
         from tracker.bench_association import run_association_bench
+        from tracker.recording import load_recording
 
         if not args.recording:
             raise UserError("bench association needs --recording R.npz (with ground truth)")
         variants = dict(_variant(v) for v in args.variant) if args.variant else None
-        from tracker.recording import load_recording
-
         recordings = {Path(r).stem: load_recording(r) for r in args.recording}
         result = run_association_bench(out_dir, _load_params(args.params), recordings, variants)
     elif args.what == "speed":

@@ -19,6 +19,7 @@ import numpy as np
 
 from tracker.association import Association
 from tracker.detect import Detection
+from tracker.evaluate import THRESHOLD_MM
 from tracker.likelihood import DepthLikelihood
 from tracker.params import EvidenceParams, TrackerParams
 from tracker.recording import Frame, Recording
@@ -33,7 +34,7 @@ DEFAULT_VARIANTS: dict[str, dict] = {
     "support_nats 80": {"support_nats": 80.0},
     "climb_passes 3": {"climb_passes": 3},
 }
-CLOSER_M = 0.002  # a pose this much nearer the truth (mean over joints) or farther counts as moved
+CLOSER_MM = 2.0  # a pose this much nearer the truth (mean over joints) or farther counts as moved
 
 
 def variant_params(params: TrackerParams, changes: dict) -> EvidenceParams:
@@ -77,10 +78,10 @@ class ReplayingTracker(Tracker):
         return own
 
     def _judge(self, state: np.ndarray, truth: np.ndarray) -> dict:
-        err = np.linalg.norm(self.model.joints(state[None])[0] - truth, axis=1)
-        known = np.isfinite(err)
-        return {"error_mm": round(1000.0 * float(err[known].mean()), 2),
-                "within": int((err[known] < 0.1).sum()), "joints": int(known.sum())}
+        err_mm = 1000.0 * np.linalg.norm(self.model.joints(state[None])[0] - truth, axis=1)
+        known = np.isfinite(err_mm)
+        return {"error_mm": round(float(err_mm[known].mean()), 2),
+                "within": int((err_mm[known] <= THRESHOLD_MM).sum()), "joints": int(known.sum())}
 
 
 def replay(recording: Recording, params: TrackerParams, variants: dict[str, EvidenceParams]) -> list[dict]:
@@ -112,8 +113,8 @@ def summarise(rows: list[dict], names: list[str]) -> dict[str, dict]:
             "frames": len(rows), **pooled(judged),
             "tried": sum(j["tried"] for j in judged),
             "accepted": sum(j["accepted"] for j in judged),
-            "closer": sum(m < -1000 * CLOSER_M for m in moved),
-            "farther": sum(m > 1000 * CLOSER_M for m in moved),
+            "closer": sum(m < -CLOSER_MM for m in moved),
+            "farther": sum(m > CLOSER_MM for m in moved),
             "hypotheses_per_frame": round(float(np.mean([j["hypotheses"] for j in judged])), 1)
             if judged else 0.0,
             "as_tracked": sum(j["as_tracked"] for j in judged),
@@ -158,4 +159,3 @@ def run_association_bench(out_dir: Path, params: TrackerParams, recordings: dict
     (out_dir / "association.md").write_text(table + "\n")
     print(table)
     return report
-
