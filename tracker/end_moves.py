@@ -1,5 +1,6 @@
 """Moves of a limb's end: the wrist or ankle pushed along the camera's axes, and the elbow or
-knee swung about the line from shoulder to wrist (hip to ankle) with the end held.
+knee swung about the line from shoulder to wrist (hip to ankle) with the end held; and the root
+moved with every limb's elbow, knee, wrist and ankle held.
 
 Coordinate-wise climbing turns one joint at a time. A hand or foot a few centimetres off its
 pixels needs the shoulder's (hip's) three angles and the elbow (knee) to change together: no
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracker.body import DOF_NAMES, JOINT_NAMES, BodyModel
+from tracker.body import DOF_NAMES, DOFS, JOINT_NAMES, BodyModel
 from tracker.search import Move
 
 
@@ -64,3 +65,35 @@ def _direction(state: np.ndarray, dofs: list[int], values: np.ndarray) -> np.nda
     v = np.zeros(len(state))
     v[dofs] = values
     return v
+
+
+def held_root_steps(model: BodyModel, state: np.ndarray, per_unit_m: float) -> list[list[Move]]:
+    """Three steps, the root moved along its x, y and z, each with the four limbs' angles changed
+    so that their elbows, knees, wrists and ankles stay where they are (least squares, to first
+    order). A limb brought back from the trunk's edge leaves the trunk a few centimetres off its
+    pixels, and the trunk cannot be moved back one freedom at a time: the limbs move with it, off
+    theirs (a raised arm's proposal on `max_131_01` frame 36 gained 120 nats from 3 cm of this
+    move alone). A unit moves the root by `per_unit_m` metres."""
+    roots = [d for d in range(3) if DOFS[d].kind == "t"]
+    batch = np.repeat(state[None], len(roots) + 1, axis=0)
+    batch[np.arange(1, len(roots) + 1), roots] += _EPS
+    joints = model.joints(batch)
+    steps = []
+    for row, root in enumerate(roots, start=1):
+        direction = np.zeros(len(state))
+        direction[root] = 1.0
+        for limb_dofs, mid, end in _LIMBS:
+            held = [mid, end]
+            moved = ((joints[row, held] - joints[0, held]) / _EPS).reshape(-1)  # 6: per metre of root
+            direction[limb_dofs] = -np.linalg.lstsq(_jacobian(model, state, limb_dofs, held), moved,
+                                                    rcond=None)[0]
+        steps.append([Move(root, direction * per_unit_m)])
+    return steps
+
+
+def _jacobian(model: BodyModel, state: np.ndarray, dofs: list[int], joints: list[int]) -> np.ndarray:
+    """d(joint positions) / d(dofs) at `state`, numerically: (3 len(joints)) x len(dofs)."""
+    batch = np.repeat(state[None], len(dofs) + 1, axis=0)
+    batch[np.arange(1, len(dofs) + 1), dofs] += _EPS
+    j = model.joints(batch)[:, joints]  # (k+1) x J x 3
+    return ((j[1:] - j[0]) / _EPS).reshape(len(dofs), -1).T

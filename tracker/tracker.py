@@ -21,7 +21,7 @@ from tracker.body import DOFS, JOINT_NAMES, N_DOF, PARENTS, BodyModel, descendan
 from tracker.confidence import joint_confidence
 from tracker.detect import Detection, DetectorError, detect_frame
 from tracker.dynamics import log_prior, predict, wrap_yaw
-from tracker.end_moves import end_steps
+from tracker.end_moves import end_steps, held_root_steps
 from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
 from tracker.initialise import height_scale, root_candidates
 from tracker.likelihood import DepthLikelihood
@@ -261,7 +261,7 @@ class Tracker:
                 return backing(states) + (prior_fn(states) if prior_fn is not None else 0.0)
 
             return self._climb(lik, start, prior, passes=ep.climb_passes, steps=search_steps(limb),
-                               limb_poses=False)
+                               limb_poses=False, trunk_shift_m=ep.trunk_shift_m)
 
         out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
         timings["evidence"] = time.perf_counter() - t
@@ -284,18 +284,24 @@ class Tracker:
 
     def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None = None,
                passes: int | None = None, scale: float = 1.0, steps: list[list[Move]] | None = None,
-               limb_poses: bool | None = None) -> SearchResult:
+               limb_poses: bool | None = None, trunk_shift_m: float = 0.0) -> SearchResult:
         """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
         number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
-        own steps (one limb). While tracking, the moves of hands and feet (tracker.end_moves)
-        join the single joints' when `search.end_reach_m` allows them; not in the start (see
+        own steps (one limb) and the reach of the root's moves with the limbs held
+        (`trunk_shift_m`, tracker.end_moves). While tracking, the moves of hands and feet join
+        the single joints' when `search.end_reach_m` allows them; not in the start (see
         `_start`)."""
         s = self.params.search
         model = self.model
         climbed = set(range(N_DOF)) if steps is None else {m.dof for step in steps for m in step}
 
         def moves_of_ends(state: np.ndarray) -> list[list[Move]]:
-            return end_steps(model, state, climbed, s.end_reach_m / s.coarse_rot_rad)
+            moves = []
+            if s.end_reach_m:
+                moves += end_steps(model, state, climbed, s.end_reach_m / s.coarse_rot_rad)
+            if trunk_shift_m:
+                moves += held_root_steps(model, state, trunk_shift_m / s.coarse_trans_m)
+            return moves
 
         def objective(states: np.ndarray) -> np.ndarray:
             score = lik.log_likelihood(model.skin_matrices(states))
@@ -326,7 +332,7 @@ class Tracker:
             limb_poses=s.limb_poses if limb_poses is None else limb_poses,
             steps=steps,
             moving_objective=moving_objective if self.params.draw_moving_only else None,
-            extra_steps=moves_of_ends if s.end_reach_m > 0 and not self._starting else None,
+            extra_steps=moves_of_ends if (s.end_reach_m or trunk_shift_m) and not self._starting else None,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
