@@ -1,4 +1,5 @@
-"""End moves: each moves a hand or foot along one axis, or swings the elbow or knee about it."""
+"""End moves: each moves a hand or foot along one axis, or swings the elbow or knee about it;
+the held root moves shift the root with the limbs' joints kept in place."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from tracker.body import JOINT_NAMES, N_DOF, BodyModel, dof_index
-from tracker.end_moves import end_steps
+from tracker.end_moves import end_steps, held_root_steps
 from tracker.search import hill_climb, search_steps
 
 MODEL = BodyModel()
@@ -80,3 +81,25 @@ def test_end_moves_bring_a_hand_to_a_target_that_single_joints_reach_slowly() ->
     plain, with_end = climb(False), climb(True)
     assert with_end < 5.0  # mm
     assert plain > 15.0
+
+
+@pytest.mark.parametrize("axis", range(3))
+def test_a_held_root_move_shifts_the_trunk_and_keeps_hands_and_feet_nearer(axis: int) -> None:
+    """Bones keep their lengths, so a joint is held only where its bone lies across the move:
+    sideways every limb joint stays within a quarter of the root's shift; up and down the legs,
+    nearly straight, must mostly follow, and the hands and feet still move half as far or less."""
+    state = _bent_pose()
+    steps = held_root_steps(MODEL, state, per_unit_m=0.1)
+    assert len(steps) == 3 and all(len(step) == 1 for step in steps)
+    before = MODEL.joints(state[None])[0]
+    after = MODEL.joints((state + 0.2 * steps[axis][0].direction)[None])[0]  # 2 cm asked
+    expected = np.zeros(3)
+    expected[axis] = 0.02
+    for name in ("pelvis", "neck", "head"):
+        j = JOINT_NAMES.index(name)
+        assert np.linalg.norm(after[j] - before[j] - expected) < 1e-3
+    moved = {name: np.linalg.norm(after[JOINT_NAMES.index(name)] - before[JOINT_NAMES.index(name)])
+             for name in (*ENDS, *MIDS)}  # fmt: skip
+    assert np.mean([moved[name] for name in ENDS]) < 0.01
+    if axis == 0:
+        assert max(moved.values()) < 0.005
