@@ -269,31 +269,3 @@ def test_the_best_correspondence_of_a_detection_wins_not_the_nearest(model: Body
     assert outcome.status == "accepted" and outcome.part == "r_hand"
     assert [p.accepted for p in outcome.proposals] == [False, True]
     assert out.score == pytest.approx(-75.0)
-
-
-def test_the_motion_prior_can_be_left_out_of_the_judgement(model: BodyModel) -> None:
-    """A proposal 30 nats better in depth that the motion prior charges 60 for is rejected with
-    the prior judged in full and kept with it left out; the kept score is still depth and prior."""
-    from tracker.search import SearchResult
-
-    estimate = model.standing_state(position=(0.0, 0.1, 3.0))
-    truth = estimate.copy()
-    truth[dof_index("l_shoulder.rz")] = 1.3
-    hand = anchor_positions(model, truth[None], anchors(model)["hand"][0])[0]
-
-    def prior(states: np.ndarray) -> np.ndarray:
-        return -60.0 * (np.abs(states - estimate).max(axis=1) > 1e-9)
-
-    def climb(start, anchor, backing):
-        return SearchResult(start, -70.0 + float(prior(start[None])[0] + backing(start[None])[0]), [], 1)
-
-    def judged(weight: float):
-        params = EvidenceParams(support_nats=0.0, prior_judged=weight)
-        return associate(model, [_detection("hand", hand)], estimate, -100.0, climb, params, prior=prior)
-
-    out = judged(1.0)
-    assert out.outcomes[0].status == "rejected" and np.array_equal(out.state, estimate)
-    out = judged(0.0)
-    assert out.outcomes[0].status == "accepted" and out.score == pytest.approx(-130.0)
-    out = judged(0.6)
-    assert out.outcomes[0].status == "rejected"  # 30 gained, 36 of the prior's 60 judged

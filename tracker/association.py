@@ -80,21 +80,13 @@ class Association:
 
 
 def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, score: float,
-              climb: Climb, params: EvidenceParams, image_size: tuple[int, int] | None = None,
-              prior: Objective | None = None) -> Association:
+              climb: Climb, params: EvidenceParams,
+              image_size: tuple[int, int] | None = None) -> Association:
     """Prune, expand and test the detections against the best state of the hill climb. Given
     the image's (width, height), detections within `border_px` of its edge are ignored: an arm
-    cut by the edge of the view ends there too, and a hand placed there would be wrong. `prior`
-    is the part of `score` (and of the climbs' scores) that `prior_judged` weighs when a
-    correspondence is judged."""
+    cut by the edge of the view ends there too, and a hand placed there would be wrong."""
     by_label = anchors(model)
     best, best_score, hypotheses = state.copy(), float(score), 0
-
-    def unjudged(pose: np.ndarray) -> float:
-        """What of the motion prior the judgement leaves out."""
-        if prior is None or params.prior_judged == 1.0:
-            return 0.0
-        return (1.0 - params.prior_judged) * float(prior(pose[None])[0])
 
     def nearest(det: Detection, pose: np.ndarray, skip: set[str]) -> list[tuple[float, Anchor]]:
         found = [(float(np.linalg.norm(anchor_positions(model, pose[None], a)[0] - det.position)), a)
@@ -145,10 +137,10 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
             out.proposals.append(Proposal(anchor.name, moved.state, climbed.state,
                                           climbed.score - climbed_support,  # depth and prior alone
                                           False, climbed.hypotheses))
-            tried.append((climbed.score - unjudged(climbed.state), climbed_support))
+            tried.append((climbed.score, climbed_support))
         if tried:
             k = int(np.argmax([total for total, _ in tried]))
-            if tried[k][0] > best_score - unjudged(best) + best_support + params.min_gain:
+            if tried[k][0] > best_score + best_support + params.min_gain:
                 won = out.proposals[k]
                 won.accepted = True
                 best, best_score, best_support = won.state.copy(), won.score, tried[k][1]

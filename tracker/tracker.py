@@ -263,7 +263,7 @@ class Tracker:
             return self._climb(lik, start, prior, passes=ep.climb_passes, steps=search_steps(limb),
                                limb_poses=False, trunk_shift_m=ep.trunk_shift_m)
 
-        out = associate(self.model, detections, result.state, result.score, climb, ep, image_size, prior_fn)
+        out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
         timings["evidence"] = time.perf_counter() - t
         return out
 
