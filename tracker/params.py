@@ -100,7 +100,7 @@ class EvidenceParams:
     tolerance_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop relinearising below this change")
     climb_passes: int = param(2, 0, 5, "", "hill-climbing passes over the limb after propagation")
     trunk_shift_m: float = param(0.0, 0.0, 0.3, "m", "half-width of the coarse grid that moves the root "
-                                 "with every limb's elbow, knee, hand and foot held, in the climb after "
+                                 "with every limb's elbow, knee, wrist and ankle held, in the climb after "
                                  "propagation; 0 = none")
 
 
