@@ -41,16 +41,14 @@ def end_steps(model: BodyModel, state: np.ndarray, dofs: set[int], per_unit_m: f
     if not limbs:
         return []
     columns = [d for limb_dofs, _, _ in limbs for d in limb_dofs]
-    batch = np.repeat(state[None], len(columns) + 1, axis=0)
-    batch[np.arange(1, len(columns) + 1), columns] += _EPS
-    joints = model.joints(batch)
+    per_dof = _joint_derivatives(model, state, columns)
     steps: list[list[Move]] = [[] for _ in range(4)]
-    first = 1
+    first = 0
     for limb_dofs, mid, end in limbs:
         rows = slice(first, first + len(limb_dofs))
         first += len(limb_dofs)
-        j_end = ((joints[rows, end] - joints[0, end]) / _EPS).T  # 3 x k
-        j_mid = ((joints[rows, mid] - joints[0, mid]) / _EPS).T
+        j_end = per_dof[rows, end].T  # 3 x k
+        j_mid = per_dof[rows, mid].T
         least = j_end.T @ np.linalg.inv(j_end @ j_end.T + _DAMPING * np.eye(3))  # k x 3
         for axis in range(3):
             steps[axis].append(Move(limb_dofs[0], _direction(state, limb_dofs, least[:, axis] * per_unit_m)))
@@ -75,25 +73,25 @@ def held_root_steps(model: BodyModel, state: np.ndarray, per_unit_m: float) -> l
     theirs (a raised arm's proposal on `max_131_01` frame 36 gained 120 nats from 3 cm of this
     move alone). A unit moves the root by `per_unit_m` metres."""
     roots = [d for d in range(3) if DOFS[d].kind == "t"]
-    batch = np.repeat(state[None], len(roots) + 1, axis=0)
-    batch[np.arange(1, len(roots) + 1), roots] += _EPS
-    joints = model.joints(batch)
-    steps = []
-    for row, root in enumerate(roots, start=1):
-        direction = np.zeros(len(state))
-        direction[root] = 1.0
-        for limb_dofs, mid, end in _LIMBS:
-            held = [mid, end]
-            moved = ((joints[row, held] - joints[0, held]) / _EPS).reshape(-1)  # 6: per metre of root
-            direction[limb_dofs] = -np.linalg.lstsq(_jacobian(model, state, limb_dofs, held), moved,
-                                                    rcond=None)[0]
-        steps.append([Move(root, direction * per_unit_m)])
-    return steps
+    columns = [d for limb_dofs, _, _ in _LIMBS for d in limb_dofs]
+    per_dof = _joint_derivatives(model, state, roots + columns)
+    directions = np.zeros((len(roots), len(state)))
+    directions[np.arange(len(roots)), roots] = 1.0
+    first = len(roots)
+    for limb_dofs, mid, end in _LIMBS:
+        held = [mid, end]
+        rows = slice(first, first + len(limb_dofs))
+        first += len(limb_dofs)
+        jacobian = per_dof[rows][:, held].reshape(len(limb_dofs), -1).T  # 6 x k
+        moved = per_dof[: len(roots)][:, held].reshape(len(roots), -1).T  # 6 x roots: per metre
+        directions[:, limb_dofs] = -np.linalg.lstsq(jacobian, moved, rcond=None)[0].T
+    return [[Move(root, direction * per_unit_m)] for root, direction in zip(roots, directions, strict=True)]
 
 
-def _jacobian(model: BodyModel, state: np.ndarray, dofs: list[int], joints: list[int]) -> np.ndarray:
-    """d(joint positions) / d(dofs) at `state`, numerically: (3 len(joints)) x len(dofs)."""
+def _joint_derivatives(model: BodyModel, state: np.ndarray, dofs: list[int]) -> np.ndarray:
+    """d(joint positions) / d(each of `dofs`) at `state`, numerically, in one batch:
+    len(dofs) x J x 3."""
     batch = np.repeat(state[None], len(dofs) + 1, axis=0)
     batch[np.arange(1, len(dofs) + 1), dofs] += _EPS
-    j = model.joints(batch)[:, joints]  # (k+1) x J x 3
-    return ((j[1:] - j[0]) / _EPS).reshape(len(dofs), -1).T
+    joints = model.joints(batch)
+    return (joints[1:] - joints[0]) / _EPS
