@@ -81,9 +81,6 @@ def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
     return float(bad.sum() / max(int(present.sum()), 1))
 
 
-_LIMB_DOFS = np.array([dof.part not in TRUNK_PARTS for dof in DOFS])
-
-
 class Tracker:
     """Tracks one person through a sequence of frames; holds the pose, velocity and body."""
 
@@ -190,8 +187,7 @@ class Tracker:
             self.velocity = wrap_yaw(best - self.state)
             # A limb a restart, the recovery or a detection put elsewhere was found, not followed:
             # its jump is no motion to carry on into the next frame, where it would fling it on.
-            # The trunk's nudge by a detection's propagation is small and keeps its motion.
-            self.velocity[(np.abs(wrap_yaw(best - tracked)) > 1e-6) & _LIMB_DOFS] = 0.0
+            self.velocity[np.abs(wrap_yaw(best - tracked)) > 1e-6] = 0.0
         self.state = best
         if unexplained > self.params.init.lost_fraction:
             self.lost_count += 1
