@@ -99,8 +99,6 @@ class EvidenceParams:
     sigma_spread: float = param(0.2, 0.01, 1.0, "", "unscented alpha: how far sigma points spread")
     tolerance_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop relinearising below this change")
     climb_passes: int = param(2, 0, 5, "", "hill-climbing passes over the limb after propagation")
-    climb_prior: bool = param(True, help="the motion prior in the climb after propagation (off: the "
-                              "limb found climbs on depth and detections alone, judged with the prior)")
     trunk_shift_m: float = param(0.0, 0.0, 0.3, "m", "half-width of the coarse grid that moves the root "
                                  "with every limb's elbow, knee, wrist and ankle held, in the climb after "
                                  "propagation; 0 = none")

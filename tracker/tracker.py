@@ -260,13 +260,8 @@ class Tracker:
             def prior(states: np.ndarray) -> np.ndarray:
                 return backing(states) + (prior_fn(states) if prior_fn is not None else 0.0)
 
-            climbed = self._climb(lik, start, prior if ep.climb_prior else backing,
-                                  passes=ep.climb_passes, steps=search_steps(limb),
-                                  limb_poses=False, trunk_shift_m=ep.trunk_shift_m)
-            if ep.climb_prior or prior_fn is None:
-                return climbed
-            # Judged like every other state: with the motion prior.
-            return replace(climbed, score=climbed.score + float(prior_fn(climbed.state[None])[0]))
+            return self._climb(lik, start, prior, passes=ep.climb_passes, steps=search_steps(limb),
+                               limb_poses=False, trunk_shift_m=ep.trunk_shift_m)
 
         out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
         timings["evidence"] = time.perf_counter() - t
