@@ -164,6 +164,38 @@ def test_skinning_moves_forearm_vertices_with_the_forearm(model: BodyModel) -> N
     assert not np.any(moved[(owner == 0) & firm])  # the pelvis stays where it was
 
 
+@pytest.mark.parametrize("shape", [BodyShape(), BodyShape.for_height(1.5).with_limbs(arm_factor=1.08)])
+def test_the_field_taken_near_the_surface_only_gives_the_whole_grids_mesh(shape: BodyShape) -> None:
+    """The body surface's field is computed exactly only where the surface may pass; marching
+    cubes must still give the very mesh the whole grid gives, and most of the grid is skipped."""
+    from skimage.measure import marching_cubes
+
+    from tracker.body import build_skeleton
+    from tracker.mesh import RESOLUTIONS, body_capsules, grid_axes, surface_field, union_field
+
+    caps = body_capsules(shape, build_skeleton(shape))
+    axes = grid_axes(caps, RESOLUTIONS["tracking"] * shape.height / 1.75)
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    whole = union_field(points.reshape(-1, 3), caps).reshape(points.shape[:3])
+    field = surface_field(caps, axes)
+    assert np.array_equal(np.sign(field), np.sign(whole))
+    assert np.mean(field != whole) > 0.5
+    got, want = marching_cubes(field, level=0.0), marching_cubes(whole, level=0.0)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+
+
+def test_bench_mesh_times_both_fields_on_the_same_mesh() -> None:
+    from tracker.bench_mesh import field_times, markdown, start_shapes
+
+    assert len(start_shapes()) == 9
+    t = field_times(BodyShape(), "tracking")
+    assert t["same_mesh"] and t["grid_points"] > 100_000
+    assert 0 < t["near_surface_s"] < t["whole_grid_s"]  # about 5x: most of the grid is air
+    row = {"resolution": "tracking", "shapes": 1, "grid_points": t["grid_points"], "speedup": 5.0,
+           "whole_grid_s": t["whole_grid_s"], "near_surface_s": t["near_surface_s"], "same_mesh": True}
+    assert "| tracking | 1 |" in markdown([row])
+
+
 def test_rest_state_skins_to_rest_mesh(model: BodyModel) -> None:
     mesh = model.tracking_mesh
     v = skin_vertices(mesh, model.skin_matrices(np.zeros((1, N_DOF))))[0]

@@ -235,6 +235,10 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         variants = dict(_variant(v) for v in args.variant) if args.variant else None
         recordings = {Path(r).stem: load_recording(r) for r in args.recording}
         result = run_association_bench(out_dir, _load_params(args.params), recordings, variants)
+    elif args.what == "mesh":
+        from tracker.bench_mesh import run_mesh_bench
+
+        result = run_mesh_bench(out_dir)
     elif args.what == "speed":
         from tracker.bench_speed import run_speed_bench
 
@@ -328,7 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_cmd_info)
 
     bench = sub.add_parser("bench", help="benchmarks that print and write JSON")
-    bench.add_argument("what", choices=("render", "track", "speed", "scenes", "quality", "association"))
+    bench.add_argument("what", choices=("render", "track", "speed", "scenes", "quality", "association",
+                                        "mesh"))
     bench.add_argument("--out-dir", default=str(REPO / "bench_results"))
     bench.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
     bench.add_argument("--frames", type=int, default=20,

@@ -162,18 +162,63 @@ def skinning_weights(
 def _surface(caps: list[Capsule], voxel: float) -> tuple[np.ndarray, np.ndarray]:
     from skimage.measure import marching_cubes
 
+    axes = grid_axes(caps, voxel)
+    verts, faces, _, _ = marching_cubes(surface_field(caps, axes), level=0.0, spacing=(voxel,) * 3)
+    return verts + np.array([a[0] for a in axes]), faces
+
+
+def grid_axes(caps: list[Capsule], voxel: float) -> list[np.ndarray]:
+    """The x, y and z coordinates of a voxel grid around all capsules, two voxels to spare."""
     lo = np.min([np.minimum(c.a, c.b) - max(c.radius_a + c.radius_b) for c in caps], axis=0)
     hi = np.max([np.maximum(c.a, c.b) + max(c.radius_a + c.radius_b) for c in caps], axis=0)
     lo, hi = lo - 2 * voxel, hi + 2 * voxel
-    axes = [np.arange(lo[i], hi[i] + voxel, voxel) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    field = np.empty(len(grid))
-    for start in range(0, len(grid), 400_000):
-        chunk = grid[start : start + 400_000]
-        field[start : start + 400_000] = smooth_min(capsule_distances(chunk, caps), BLEND_M)
-    volume = field.reshape(tuple(len(a) for a in axes))
-    verts, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(voxel,) * 3)
-    return verts + lo, faces
+    return [np.arange(lo[i], hi[i] + voxel, voxel) for i in range(3)]
+
+
+def union_field(points: np.ndarray, caps: list[Capsule]) -> np.ndarray:
+    """The smooth union's value at P x 3 points, in chunks that bound the C x P temporaries."""
+    out = np.empty(len(points))
+    for start in range(0, len(points), 400_000):
+        chunk = points[start : start + 400_000]
+        out[start : start + 400_000] = smooth_min(capsule_distances(chunk, caps), BLEND_M)
+    return out
+
+
+# How fast the field can change, per metre in any direction: the capsules' scaled distances
+# change by at most ~1.05 per metre and the smooth union by no more than its fastest argument
+# (measured: 1.02 along the axes on several bodies).
+FIELD_SLOPE = 1.25
+COARSE_STRIDE = 4  # voxels between the points of the coarse grid that says where the surface may pass
+
+
+def surface_field(caps: list[Capsule], axes: list[np.ndarray]) -> np.ndarray:
+    """The smooth union on the grid of `axes`, computed exactly only near the surface.
+
+    Marching cubes reads the grid only at the corners of cubes the surface crosses, and each
+    such corner lies within a cube's diagonal of the surface. So the field is taken first on a
+    grid COARSE_STRIDE times coarser; a point whose nearest coarse point is so far from zero
+    that the point itself cannot come within that diagonal (FIELD_SLOPE bounds how fast the
+    field changes) keeps that coarse value, of the right sign and far enough from zero; the
+    rest get the exact value. The mesh is the same to the bit as from the whole grid, for a
+    fraction of the capsule distances (most of the box is air).
+    """
+    shape = tuple(len(a) for a in axes)
+    voxel = float(axes[0][1] - axes[0][0])
+    coarse_at = [np.unique(np.r_[np.arange(0, n, COARSE_STRIDE), n - 1]) for n in shape]
+    coarse_points = np.stack(np.meshgrid(*[a[c] for a, c in zip(axes, coarse_at, strict=True)],
+                                         indexing="ij"), axis=-1)  # fmt: skip
+    coarse = union_field(coarse_points.reshape(-1, 3), caps).reshape(coarse_points.shape[:3])
+    # Each grid point's nearest coarse point (at most half a stride away along each axis), and
+    # how many voxels away it is.
+    index = [np.abs(np.arange(n)[:, None] - c[None, :]).argmin(axis=1)
+             for c, n in zip(coarse_at, shape, strict=True)]  # fmt: skip
+    gx, gy, gz = (np.arange(n) - c[k] for n, c, k in zip(shape, coarse_at, index, strict=True))
+    offset = np.sqrt(gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2)
+    field = coarse[np.ix_(*index)]
+    exact = np.abs(field) <= FIELD_SLOPE * (offset + math.sqrt(3)) * voxel
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)[exact]
+    field[exact] = union_field(points, caps)
+    return field
 
 
 # An automatic start tries 9 body shapes (sizes, then limb lengths): the cache holds several
