@@ -184,9 +184,9 @@ def union_field(points: np.ndarray, caps: list[Capsule]) -> np.ndarray:
     return out
 
 
-# How fast the field can change, per metre in any direction: the capsules' scaled distances
-# change by at most ~1.05 per metre and the smooth union by no more than its fastest argument
-# (measured: 1.02 along the axes on several bodies).
+# How fast the field can change, per metre in any direction: the smooth union changes no faster
+# than its fastest capsule. Measured: at most 1.03 along all 13 grid directions within 15 cm of
+# the surface, on default, 30% heavier and slimmer, 1.2 m and 2.0 m bodies.
 FIELD_SLOPE = 1.25
 COARSE_STRIDE = 4  # voxels between the points of the coarse grid that says where the surface may pass
 
