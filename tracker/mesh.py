@@ -215,9 +215,8 @@ def surface_field(caps: list[Capsule], axes: list[np.ndarray]) -> np.ndarray:
     gx, gy, gz = (np.arange(n) - c[k] for n, c, k in zip(shape, coarse_at, index, strict=True))
     offset = np.sqrt(gx[:, None, None] ** 2 + gy[None, :, None] ** 2 + gz[None, None, :] ** 2)
     field = coarse[np.ix_(*index)]
-    exact = np.abs(field) <= FIELD_SLOPE * (offset + math.sqrt(3)) * voxel
-    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)[exact]
-    field[exact] = union_field(points, caps)
+    i, j, k = np.nonzero(np.abs(field) <= FIELD_SLOPE * (offset + math.sqrt(3)) * voxel)
+    field[i, j, k] = union_field(np.stack([axes[0][i], axes[1][j], axes[2][k]], axis=-1), caps)
     return field
 
 
