@@ -171,12 +171,11 @@ def test_the_field_taken_near_the_surface_only_gives_the_whole_grids_mesh(shape:
     from skimage.measure import marching_cubes
 
     from tracker.body import build_skeleton
-    from tracker.mesh import RESOLUTIONS, body_capsules, grid_axes, surface_field, union_field
+    from tracker.mesh import body_capsules, grid_axes, surface_field, voxel_size, whole_grid_field
 
     caps = body_capsules(shape, build_skeleton(shape))
-    axes = grid_axes(caps, RESOLUTIONS["tracking"] * shape.height / 1.75)
-    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    whole = union_field(points.reshape(-1, 3), caps).reshape(points.shape[:3])
+    axes = grid_axes(caps, voxel_size(shape, "tracking"))
+    whole = whole_grid_field(caps, axes)
     field = surface_field(caps, axes)
     assert np.array_equal(np.sign(field), np.sign(whole))
     assert np.mean(field != whole) > 0.5

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from tracker.body import build_skeleton
-from tracker.mesh import RESOLUTIONS, body_capsules, grid_axes, surface_field, union_field
+from tracker.mesh import RESOLUTIONS, body_capsules, grid_axes, surface_field, voxel_size, whole_grid_field
 from tracker.shape import BodyShape
 
 
@@ -31,17 +31,15 @@ def field_times(shape: BodyShape, resolution: str) -> dict:
     from skimage.measure import marching_cubes
 
     caps = body_capsules(shape, build_skeleton(shape))
-    voxel = RESOLUTIONS[resolution] * shape.height / 1.75
-    axes = grid_axes(caps, voxel)
+    axes = grid_axes(caps, voxel_size(shape, resolution))
     t0 = time.perf_counter()
-    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    whole = marching_cubes(union_field(points.reshape(-1, 3), caps).reshape(points.shape[:3]), level=0.0)
+    whole = marching_cubes(whole_grid_field(caps, axes), level=0.0)
     t1 = time.perf_counter()
     near = marching_cubes(surface_field(caps, axes), level=0.0)
     t2 = time.perf_counter()
     same = bool(np.array_equal(whole[0], near[0]) and np.array_equal(whole[1], near[1]))
     return {"whole_grid_s": t1 - t0, "near_surface_s": t2 - t1, "same_mesh": same,
-            "grid_points": int(np.prod(points.shape[:3]))}
+            "grid_points": int(np.prod([len(a) for a in axes]))}
 
 
 def run_mesh_bench(out_dir: Path) -> dict:

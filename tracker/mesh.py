@@ -175,6 +175,17 @@ def grid_axes(caps: list[Capsule], voxel: float) -> list[np.ndarray]:
     return [np.arange(lo[i], hi[i] + voxel, voxel) for i in range(3)]
 
 
+def voxel_size(shape: BodyShape, resolution: str) -> float:
+    """Marching-cubes voxel (metres) of a mesh resolution, scaled with the body's height."""
+    return RESOLUTIONS[resolution] * shape.height / 1.75
+
+
+def whole_grid_field(caps: list[Capsule], axes: list[np.ndarray]) -> np.ndarray:
+    """The smooth union at every point of the grid of `axes`: what `surface_field` must match."""
+    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    return union_field(points.reshape(-1, 3), caps).reshape(points.shape[:3])
+
+
 def union_field(points: np.ndarray, caps: list[Capsule]) -> np.ndarray:
     """The smooth union's value at P x 3 points, in chunks that bound the C x P temporaries."""
     out = np.empty(len(points))
@@ -231,7 +242,7 @@ def _cached_mesh(shape_json: str, resolution: str, target: int) -> SkinnedMesh:
     shape = BodyShape.from_json(shape_json)
     skeleton = build_skeleton(shape)
     caps = body_capsules(shape, skeleton)
-    verts, faces = _surface(caps, RESOLUTIONS[resolution] * shape.height / 1.75)
+    verts, faces = _surface(caps, voxel_size(shape, resolution))
     if len(faces) > target:
         verts, faces = fast_simplification.simplify(
             verts.astype(np.float32), faces.astype(np.int32), target_reduction=1 - target / len(faces)
