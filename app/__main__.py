@@ -36,8 +36,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    from tracker.io.recording import RecordingError, load_recording
     from tracker.params import TrackerParams
-    from tracker.recording import RecordingError, load_recording
 
     try:
         recording = load_recording(args.recording)

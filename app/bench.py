@@ -33,8 +33,8 @@ from app.debugger import RECORDINGS, Debugger
 from app.panels import Panels
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers
 from app.session import Session
+from tracker.io.recording import Recording, load_recording, save_recording
 from tracker.params import TrackerParams
-from tracker.recording import Recording, load_recording, save_recording
 
 # Quick tracking to have frames to show (the server is measured, not the tracker): no body fit,
 # no limb restarts at the start nor recovery of lost limbs, one pass.

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracker.preprocess import BACKGROUND, FLOOR, INVALID, SUBJECT
+from tracker.observe.preprocess import BACKGROUND, FLOOR, INVALID, SUBJECT
 
 # A perceptually ordered ramp (dark blue, teal, yellow-green, orange, dark red): near to far.
 _RAMP = np.array(

@@ -26,8 +26,8 @@ from app.gui import ParamControls
 from app.panels import Panels
 from app.scene import COLOUR_MODES, LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of, to_view
 from app.session import Session
+from tracker.io.recording import Frame, Recording, RecordingError, gt_in_vocabulary, load_recording
 from tracker.params import TrackerParams
-from tracker.recording import Frame, Recording, RecordingError, gt_in_vocabulary, load_recording
 
 REPO = Path(__file__).resolve().parents[1]
 RECORDINGS = REPO / "recordings"

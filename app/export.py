@@ -13,11 +13,11 @@ import numpy as np
 import viser
 
 from app.session import ResultStore
-from tracker.body import N_DOF
-from tracker.export_csv import joints_csv as tracker_joints_csv
+from tracker.io.export.csv import joints_csv as tracker_joints_csv
+from tracker.io.recording import JOINT_NAMES, Recording
+from tracker.io.results import TrackResult, save_result
+from tracker.model.skeleton import N_DOF
 from tracker.params import TrackerParams
-from tracker.recording import JOINT_NAMES, Recording
-from tracker.results import TrackResult, save_result
 
 
 def track_result(store: ResultStore, recording: Recording, params: TrackerParams) -> TrackResult:

@@ -11,7 +11,7 @@ import viser
 
 from app import colours
 from app.session import ResultStore, Stored
-from tracker.recording import Frame
+from tracker.io.recording import Frame
 
 STAGES = ("preprocess", "search", "finish", "total")
 _STAGE_COLOURS = ("#2a9d8f", "#e76f51", "#8d99ae", "#264653")

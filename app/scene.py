@@ -20,10 +20,10 @@ from scipy.spatial.transform import Rotation
 
 from app import colours
 from app.session import Stored
-from tracker.body import BodyModel
-from tracker.recording import Frame, Intrinsics
-from tracker.shape import BodyShape
-from tracker.skin import SkinnedMesh
+from tracker.io.recording import Frame, Intrinsics
+from tracker.model.body import BodyModel
+from tracker.model.shape import BodyShape
+from tracker.model.skin import SkinnedMesh
 
 # Bones of the contract's joint vocabulary, as index pairs, for drawing skeletons.
 BONES = np.array(
@@ -70,7 +70,7 @@ class Detection:
 
 def detections_of(result: Any) -> list[Detection]:
     """The detections a FrameResult carries, read tolerantly: any sequence of objects or dicts with
-    label, position and score (tracker.detect.Detection has them), and optionally a status or
+    label, position and score (tracker.observe.detect.Detection has them), and optionally a status or
     accepted/pruned flags and a path; none gives an empty list."""
     out = []
     # A tracker result's association outcomes carry each detection with its status.

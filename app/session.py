@@ -16,8 +16,8 @@ import traceback
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from tracker.io.recording import Recording
 from tracker.params import TrackerParams
-from tracker.recording import Recording
 from tracker.tracker import FrameResult, Tracker
 
 WORKER_NICENESS = 5

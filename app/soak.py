@@ -33,8 +33,8 @@ from app.debugger import RECORDINGS, Debugger
 from app.scene import COLOUR_MODES, LAYERS, DrawOptions
 from app.session import Session
 from app.wsclient import ViewerClient
+from tracker.io.recording import load_recording
 from tracker.params import TrackerParams
-from tracker.recording import load_recording
 
 PAGE_BYTES = os.sysconf("SC_PAGE_SIZE")
 

@@ -9,8 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tracker.io.recording import load_recording
 from tracker.params import TrackerParams
-from tracker.recording import load_recording
 from tracker.tracker import Tracker
 
 REPO = Path(__file__).resolve().parents[1]

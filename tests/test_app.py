@@ -18,9 +18,9 @@ from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
 from app.session import ResultStore, Session, Stored
+from tracker.io.recording import load_recording, save_recording
+from tracker.io.results import load_result
 from tracker.params import TrackerParams
-from tracker.recording import load_recording, save_recording
-from tracker.results import load_result
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 6  # the first frames of the bundled walk recording (with ground truth)
@@ -173,7 +173,7 @@ def test_detections_are_read_from_what_a_result_carries(server, tracked: Session
     ]  # fmt: skip
     dets = detections_of(result)
     assert [(d.label, d.status) for d in dets] == [("head", "accepted"), ("hand", "pruned")]
-    bare = {"label": "foot", "position": (0.0, 0.0, 3.0), "score": 1.0}  # as tracker.detect gives them
+    bare = {"label": "foot", "position": (0.0, 0.0, 3.0), "score": 1.0}  # as detection gives them
     plain = detections_of(type("R", (), {"detections": [bare]}))
     assert plain[0].status == "detected" and plain[0].path is None
     real = detections_of(stored.result)  # the tracker's own, judged by association

@@ -28,8 +28,8 @@ from PIL import Image
 from app.bench import CHROMIUM, CHROMIUM_ARGS, FAST, free_port, save_first_frames
 from app.debugger import Debugger
 from app.session import Session
+from tracker.io.recording import load_recording
 from tracker.params import TrackerParams
-from tracker.recording import load_recording
 
 pytestmark = pytest.mark.browser
 

@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from recording_cases import T, broken_recordings, good_arrays, write_raw
 
 from tracker.__main__ import main
-from tracker.results import load_result
+from tracker.io.results import load_result
 
 REPO = Path(__file__).resolve().parents[1]
 OLD_RESULT = b"an earlier result the failed run must leave alone"

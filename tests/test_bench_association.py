@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from tracker.__main__ import UserError, _variant
-from tracker.bench_association import replay, run_association_bench, summarise, variant_params
+from tracker.bench.__main__ import UserError, _variant
+from tracker.bench.association import replay, run_association_bench, summarise, variant_params
+from tracker.io.recording import load_recording
 from tracker.params import TrackerParams
-from tracker.recording import load_recording
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK_START = {"init": {"fit_body": False, "limb_restarts": 0}}

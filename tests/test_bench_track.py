@@ -5,7 +5,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tracker.bench_track import _overall, compare_table, markdown_table, plot_errors, variants
+from tracker.bench.track import _overall, compare_table, markdown_table, plot_errors, variants
 from tracker.params import TrackerParams
 
 
@@ -55,8 +55,8 @@ def test_noise_renderings_are_summed_up_per_recording() -> None:
 
 
 def test_noise_variants_change_only_the_seed() -> None:
-    from tracker.bench_track import _spec_key, noise_variant
-    from tracker.synth import ClipSpec
+    from tracker.bench.synth import ClipSpec
+    from tracker.bench.track import _spec_key, noise_variant
 
     spec = ClipSpec("max_131_01.bvh", start_s=0.5, duration_s=4.0, seed=107, amplitude=False)
     assert noise_variant(spec, 0) is spec
@@ -93,8 +93,8 @@ def test_plot_draws_both_trackers(tmp_path: Path) -> None:
 
 
 def test_speed_bench_rows_and_table() -> None:
-    from tracker.bench_speed import _first, _merged, markdown, tracker_rates
-    from tracker.recording import load_recording
+    from tracker.bench.speed import _first, _merged, markdown, tracker_rates
+    from tracker.io.recording import load_recording
 
     assert _merged({"a": 1, "g": {"x": 1, "y": 2}}, {"g": {"y": 3}}) == {"a": 1, "g": {"x": 1, "y": 3}}
     rec = _first(load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz"), 3)
@@ -115,7 +115,7 @@ def test_speed_bench_rows_and_table() -> None:
 def test_runs_split_over_clips_merge_into_one_comparison(tmp_path: Path) -> None:
     import json
 
-    from tracker.bench_track import merge_compare
+    from tracker.bench.track import merge_compare
 
     runs = {"a": [_row("walk", 0.8, 0.9)], "b": [_row("reach", 0.6, 0.75), _row("jump", 0.7, 0.7)]}
     for name, rows in runs.items():
@@ -130,9 +130,9 @@ def test_runs_split_over_clips_merge_into_one_comparison(tmp_path: Path) -> None
 
 
 def test_call_costs_and_the_calls_of_a_tracked_frame() -> None:
-    from tracker.bench_calls import CALL_SIZES, call_pattern, floor_ms, markdown
-    from tracker.bench_speed import _first, call_costs
-    from tracker.recording import load_recording
+    from tracker.bench.calls import CALL_SIZES, call_pattern, floor_ms, markdown
+    from tracker.bench.speed import _first, call_costs
+    from tracker.io.recording import load_recording
 
     costs = call_costs(seconds=0.5)
     by_move = {c["move"]: c for c in costs}

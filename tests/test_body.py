@@ -4,21 +4,21 @@ import numpy as np
 import pytest
 import trimesh
 
-from tracker.body import (
+from tracker.io.recording import JOINT_NAMES
+from tracker.model.body import BodyModel
+from tracker.model.shape import BodyShape
+from tracker.model.skeleton import (
     DOF_NAMES,
-    JOINT_NAMES,
     LOWER,
     N_DOF,
     PARENTS,
     UPPER,
-    BodyModel,
     clamp_to_limits,
     dof_index,
     matrix_to_rotvec,
     rotvec_to_matrix,
 )
-from tracker.shape import BodyShape
-from tracker.skin import skin_vertices
+from tracker.model.skin import skin_vertices
 
 
 @pytest.fixture(scope="module")
@@ -170,8 +170,8 @@ def test_the_field_taken_near_the_surface_only_gives_the_whole_grids_mesh(shape:
     cubes must still give the very mesh the whole grid gives, and most of the grid is skipped."""
     from skimage.measure import marching_cubes
 
-    from tracker.body import build_skeleton
-    from tracker.mesh import body_capsules, grid_axes, surface_field, voxel_size, whole_grid_field
+    from tracker.model.mesh import body_capsules, grid_axes, surface_field, voxel_size, whole_grid_field
+    from tracker.model.skeleton import build_skeleton
 
     caps = body_capsules(shape, build_skeleton(shape))
     axes = grid_axes(caps, voxel_size(shape, "tracking"))
@@ -184,7 +184,7 @@ def test_the_field_taken_near_the_surface_only_gives_the_whole_grids_mesh(shape:
 
 
 def test_bench_mesh_times_both_fields_on_the_same_mesh() -> None:
-    from tracker.bench_mesh import field_times, markdown, start_shapes
+    from tracker.bench.mesh import field_times, markdown, start_shapes
 
     assert len(start_shapes()) == 9
     t = field_times(BodyShape(), "tracking")

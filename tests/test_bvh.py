@@ -1,4 +1,4 @@
-"""tracker.bvh: forward kinematics on hand-written files, errors, and the real clips."""
+"""tracker.bench.bvh: forward kinematics on hand-written files, errors, and the real clips."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tracker.bvh import LANDMARKS, BvhError, Motion, load_motion, parse_bvh
+from tracker.bench.bvh import LANDMARKS, BvhError, Motion, load_motion, parse_bvh
 
 MOTION_DIR = Path(
     os.environ.get("MOTION_DIR") or Path(__file__).resolve().parents[2] / "shared" / "motion"

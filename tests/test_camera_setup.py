@@ -5,10 +5,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.camera_setup import estimate_setup, turn_images, turn_intrinsics, turn_matrix, turned_recording
-from tracker.recording import JOINT_NAMES, Intrinsics, Recording, load_recording
-from tracker.setups import still_recording
-from tracker.synth import Scene, SensorModel
+from tracker.bench.setups import still_recording
+from tracker.bench.synth import Scene, SensorModel
+from tracker.io.recording import JOINT_NAMES, Intrinsics, Recording, load_recording
+from tracker.observe.camera_setup import (
+    estimate_setup,
+    turn_images,
+    turn_intrinsics,
+    turn_matrix,
+    turned_recording,
+)
 
 SENSOR = SensorModel(supersample=1)  # quick: the estimate does not need mixed edge pixels
 SETUPS = [  # height (m), tilt down (deg), quarter turns clockwise, subject distance (m)
@@ -78,8 +84,8 @@ def test_no_floor_in_view_gives_no_setup() -> None:
 
 
 def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Path, capsys) -> None:
-    from tracker.camera_setup import main
-    from tracker.results import TrackResult, save_result
+    from tracker.io.results import TrackResult, save_result
+    from tracker.observe.camera_setup import main
 
     scene = Scene(camera_height_m=1.5, camera_tilt_deg=12.0, subject_distance_m=3.0, wall_distance_m=4.8)
     still_recording(tmp_path / "rec.npz", scene, 3, seed=2, sensor=SENSOR, fine=False)
@@ -89,7 +95,7 @@ def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Pa
     result = TrackResult(joints=joints, frame_seconds=np.ones(3), state=np.zeros((3, 45)),
                          log_likelihood=np.zeros(3), params="{}")  # fmt: skip
     save_result(tmp_path / "res.npz", result)
-    assert main([str(tmp_path / "rec.npz"), "--result", str(tmp_path / "res.npz"), "--out",
+    assert main(["camera", str(tmp_path / "rec.npz"), "--result", str(tmp_path / "res.npz"), "--out",
                  str(tmp_path / "floor.csv")]) == 0  # fmt: skip
     words = capsys.readouterr().out.split()
     assert words[0] == "camera" and abs(float(words[1]) - 1.5) < 0.05 and abs(float(words[7]) - 12.0) < 2.0
@@ -99,15 +105,15 @@ def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Pa
     head_y = header.index("head_y")
     assert [line.split(",")[2] for line in lines[1:]] == ["1", "0", "1"]
     assert 1.45 < float(lines[1].split(",")[head_y]) < 1.75 and lines[2].split(",")[head_y] == ""
-    assert main([str(tmp_path / "missing.npz")]) == 2
+    assert main(["camera", str(tmp_path / "missing.npz")]) == 2
 
 
 def test_track_turns_a_portrait_camera_upright_and_writes_the_floor_frame(tmp_path: Path, capsys) -> None:
     """`track` finds the quarter turn itself: the portrait recording is tracked as if upright
     (the start would otherwise fail), joints come back in its own camera frame."""
     from tracker.__main__ import main
-    from tracker.evaluate import evaluate
-    from tracker.results import load_result
+    from tracker.evaluate.joints import evaluate
+    from tracker.io.results import load_result
 
     rec = _recording(tmp_path, 1.0, 0.0, 1, 3.0)
     out, csv = tmp_path / "res.npz", tmp_path / "floor.csv"

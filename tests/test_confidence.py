@@ -3,15 +3,16 @@
 import numpy as np
 import pytest
 
-from tracker.association import DetectionOutcome
-from tracker.body import BodyModel, dof_index
-from tracker.confidence import DETECTION_CONFIDENCE, joint_confidence, joint_evidence
-from tracker.detect import Detection
-from tracker.likelihood import DepthLikelihood
+from tracker.bench.synth import SensorModel
+from tracker.evidence.association import DetectionOutcome
+from tracker.evidence.confidence import DETECTION_CONFIDENCE, joint_confidence, joint_evidence
+from tracker.io.recording import JOINT_NAMES, Intrinsics
+from tracker.likelihood.depth import DepthLikelihood
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import dof_index
+from tracker.model.skin import skin_vertices
+from tracker.observe.detect import Detection
 from tracker.params import LikelihoodParams
-from tracker.recording import JOINT_NAMES, Intrinsics
-from tracker.skin import skin_vertices
-from tracker.synth import SensorModel
 
 SENSOR = SensorModel()
 INTR = Intrinsics(*SENSOR.intrinsics(), SENSOR.width, SENSOR.height)

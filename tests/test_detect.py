@@ -10,12 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker import detect
-from tracker.body import PARTS, BodyModel, dof_index
-from tracker.preprocess import preprocess
-from tracker.recording import JOINT_NAMES, Frame, Intrinsics, load_recording
-from tracker.render import Camera, ErrorModel, make_renderer
-from tracker.synth import Scene, SensorModel, plane_depths
+from tracker.bench.synth import Scene, SensorModel, plane_depths
+from tracker.io.recording import JOINT_NAMES, Frame, Intrinsics, load_recording
+from tracker.likelihood.backends import make_renderer
+from tracker.likelihood.render import Camera, ErrorModel
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import PARTS, dof_index
+from tracker.observe import detect
+from tracker.observe.preprocess import preprocess
 
 REPO = Path(__file__).resolve().parents[1]
 SR4000 = Intrinsics(*SensorModel().intrinsics(), 176, 144)

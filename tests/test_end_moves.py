@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker.body import JOINT_NAMES, N_DOF, BodyModel, dof_index
-from tracker.end_moves import end_steps, held_root_steps
-from tracker.search import hill_climb, search_steps
+from tracker.io.recording import JOINT_NAMES
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import N_DOF, dof_index
+from tracker.search.climb import hill_climb, search_steps
+from tracker.search.end_moves import end_steps, held_root_steps
 
 MODEL = BodyModel()
 ENDS = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from helpers import LeavesAMark
 
-from tracker.evaluate import EvaluationError, evaluate, format_report, run_evaluate
-from tracker.recording import JOINT_NAMES, Intrinsics, gt_in_vocabulary, load_recording, save_recording
-from tracker.results import ResultError, TrackResult, load_result, save_result
+from tracker.evaluate.joints import EvaluationError, evaluate, format_report, run_evaluate
+from tracker.io.recording import JOINT_NAMES, Intrinsics, gt_in_vocabulary, load_recording, save_recording
+from tracker.io.results import ResultError, TrackResult, load_result, save_result
 
 T, H, W = 6, 4, 5
 # Every joint but right_ankle, in an order other than the vocabulary's.

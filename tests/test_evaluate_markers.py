@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from tracker.__main__ import main
-from tracker.body import PARTS, BodyModel, bone_ends, dof_index
-from tracker.evaluate import EvaluationError
-from tracker.evaluate_markers import evaluate_markers
-from tracker.recording import save_recording
-from tracker.results import TrackResult, save_result
-from tracker.shape import BodyShape
+from tracker.evaluate.joints import EvaluationError
+from tracker.evaluate.markers import evaluate_markers
+from tracker.io.recording import save_recording
+from tracker.io.results import TrackResult, save_result
+from tracker.model.body import BodyModel
+from tracker.model.shape import BodyShape
+from tracker.model.skeleton import PARTS, bone_ends, dof_index
 
 T, FIT = 40, 10
 SHAPE = BodyShape.for_height(1.82).with_limbs(arm_factor=1.04)

@@ -3,16 +3,25 @@
 import numpy as np
 import pytest
 
-from tracker.association import associate, matched_support, support
-from tracker.body import DOFS, JOINT_NAMES, BodyModel, dof_index
-from tracker.detect import Detection
-from tracker.evidence import TRUNK_PARTS, anchor_positions, anchors, chain_dofs, propagate, span_distance
-from tracker.likelihood import DepthLikelihood
+from tracker.bench.synth import SensorModel
+from tracker.evidence.association import associate, matched_support, support
+from tracker.evidence.propagate import (
+    TRUNK_PARTS,
+    anchor_positions,
+    anchors,
+    chain_dofs,
+    propagate,
+    span_distance,
+)
+from tracker.io.recording import JOINT_NAMES, Intrinsics
+from tracker.likelihood.backends import make_renderer
+from tracker.likelihood.depth import DepthLikelihood
+from tracker.likelihood.render import Camera, ErrorModel
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import DOFS, dof_index
+from tracker.observe.detect import Detection
 from tracker.params import EvidenceParams, LikelihoodParams, SearchParams
-from tracker.recording import Intrinsics
-from tracker.render import Camera, ErrorModel, make_renderer
-from tracker.search import hill_climb, search_steps
-from tracker.synth import SensorModel
+from tracker.search.climb import hill_climb, search_steps
 
 SENSOR = SensorModel()
 FX, FY, CX, CY = SENSOR.intrinsics()
@@ -136,7 +145,7 @@ def _failing_climb(calls: list[str]):
     """A climb that records which part it was asked to move and scores far below any start."""
 
     def climb(start, anchor, backing):
-        from tracker.search import SearchResult
+        from tracker.search.climb import SearchResult
 
         calls.append(anchor.name)
         return SearchResult(start, -1e9, [-1e9], 1)
@@ -228,7 +237,7 @@ def test_one_detection_backs_one_anchor() -> None:
 def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:
     """With a depth objective that cannot tell the arm's poses apart, a true detection is kept
     only because of its support, and its score stays the depth objective alone."""
-    from tracker.search import SearchResult
+    from tracker.search.climb import SearchResult
 
     estimate = model.standing_state(position=(0.0, 0.1, 3.0))
     truth = estimate.copy()
@@ -251,7 +260,7 @@ def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:
 def test_the_best_correspondence_of_a_detection_wins_not_the_nearest(model: BodyModel) -> None:
     """A hand detection nearer the left hand, where moving the right hand explains more: both
     are tried from the same state and the right hand is kept."""
-    from tracker.search import SearchResult
+    from tracker.search.climb import SearchResult
 
     estimate = model.standing_state(position=(0.0, 0.1, 3.0))
     left = anchors(model)["hand"][0]

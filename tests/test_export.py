@@ -11,16 +11,17 @@ import pytest
 import trimesh
 
 from tracker.__main__ import main
-from tracker.body import LOWER, PARENTS, PART_NAMES, PARTS, UPPER, BodyModel, bone_ends
-from tracker.bvh import parse_bvh
-from tracker.export_bvh import write_bvh
-from tracker.export_csv import joints_csv, result_csv
-from tracker.export_gltf import glb_bytes
-from tracker.export_pose import CAMERA_TO_EXPORT, ExportError, animation_poses
-from tracker.recording import JOINT_NAMES, save_recording
-from tracker.results import TrackResult, save_result
-from tracker.shape import BodyShape
-from tracker.skin import SkinnedMesh, skin_vertices
+from tracker.bench.bvh import parse_bvh
+from tracker.io.export.bvh import write_bvh
+from tracker.io.export.csv import joints_csv, result_csv
+from tracker.io.export.gltf import glb_bytes
+from tracker.io.export.pose import CAMERA_TO_EXPORT, ExportError, animation_poses
+from tracker.io.recording import JOINT_NAMES, save_recording
+from tracker.io.results import TrackResult, save_result
+from tracker.model.body import BodyModel
+from tracker.model.shape import BodyShape
+from tracker.model.skeleton import LOWER, PARENTS, PART_NAMES, PARTS, UPPER, bone_ends
+from tracker.model.skin import SkinnedMesh, skin_vertices
 
 T, LOST = 6, 3  # frame LOST has no estimate
 SHAPE = BodyShape.for_height(1.68).with_limbs(arm_factor=1.05, leg_factor=0.97)

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from tracker.flips import count_flips, flipped_frames, swap_sides
-from tracker.recording import JOINT_NAMES
+from tracker.evaluate.flips import count_flips, flipped_frames, swap_sides
+from tracker.io.recording import JOINT_NAMES
 
 
 def _walker(n: int = 30) -> np.ndarray:

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from tracker.__main__ import main
-from tracker.formats import FormatError, convert
-from tracker.formats_stanford import EVAL_RECORD, TOF_RECORD, eval_dtype, tof_dtype
-from tracker.recording import load_recording
+from tracker.io.formats import FormatError
+from tracker.io.formats.convert import convert
+from tracker.io.formats.stanford import EVAL_RECORD, TOF_RECORD, eval_dtype, tof_dtype
+from tracker.io.recording import load_recording
 
 # A known pinhole camera per format: (fx, fy, cx, cy), image height and width.
 TOF_CAMERA, TOF_H, TOF_W = (221.3, 219.8, 88.4, 71.2), 144, 176
@@ -288,7 +289,7 @@ def test_png_folder_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 
 def test_recording_extras_are_saved_but_may_not_clash_with_the_contract(tmp_path: Path) -> None:
-    from tracker.recording import RecordingError, save_recording
+    from tracker.io.recording import RecordingError, save_recording
 
     args = (np.ones((2, 3, 4), np.uint16), (1.0, 1.0, 1.5, 1.0), [0.0, 0.1],
             {"sensor": "x", "fps": 10, "source": "test"})

@@ -8,12 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.body import JOINT_NAMES, LOWER, UPPER, BodyModel, dof_index
-from tracker.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, arm_joints
+from tracker.bench.synth import Scene, SensorModel, plane_depths
+from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
+from tracker.likelihood.backends import make_renderer
+from tracker.likelihood.render import Camera, ErrorModel
+from tracker.model.body import BodyModel
+from tracker.model.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, arm_joints
+from tracker.model.skeleton import LOWER, UPPER, dof_index
 from tracker.params import TrackerParams
-from tracker.recording import load_recording, save_recording
-from tracker.render import Camera, ErrorModel, make_renderer
-from tracker.synth import Scene, SensorModel, plane_depths
 from tracker.tracker import Tracker
 
 SENSOR = SensorModel()

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from tracker.preprocess import (
+from tracker.io.recording import Frame, Intrinsics
+from tracker.observe.preprocess import (
     BACKGROUND,
     FLOOR,
     INVALID,
@@ -20,7 +21,6 @@ from tracker.preprocess import (
     hiding_surfaces,
     preprocess,
 )
-from tracker.recording import Frame, Intrinsics
 
 # SR4000-like: 176x144 pixels, 43.6 x 34.6 degree field of view.
 K = Intrinsics.from_fov(176, 144, 43.6, 34.6)

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from recording_cases import NAMES, VARIANTS, H, T, W, broken_recordings, good_arrays, write_raw
 
-from tracker.recording import (
+from tracker.io.recording import (
     JOINT_NAMES,
     Intrinsics,
     Recording,

@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from tests.test_limb_poses import raised_arm_recording, track_without_start_restarts
-from tracker.body import DOF_NAMES, JOINT_NAMES, BodyModel
-from tracker.limb_poses import RESTART_JOINTS
+from tracker.io.recording import JOINT_NAMES, load_recording
+from tracker.model.body import BodyModel
+from tracker.model.limb_poses import RESTART_JOINTS
+from tracker.model.skeleton import DOF_NAMES
 from tracker.params import TrackerParams
-from tracker.recording import load_recording
-from tracker.recovery import limb_grids, recovery_candidates, unexplained_patch
+from tracker.search.recovery import limb_grids, recovery_candidates, unexplained_patch
 from tracker.tracker import Tracker
 
 T = 0.1

@@ -8,16 +8,17 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from tracker.body import DOFS, BodyModel
-from tracker.render import (
+from tracker.likelihood.backends import make_renderer
+from tracker.likelihood.render import (
     Camera,
     DepthRenderer,
     ErrorModel,
     OpenGLUnavailable,
-    make_renderer,
     pixel_errors,
 )
-from tracker.skin import SkinnedMesh
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import DOFS
+from tracker.model.skin import SkinnedMesh
 
 CAMERA = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)  # 43.6 degrees horizontal field of view
 MODEL = ErrorModel(truncation_m=0.1)
@@ -267,7 +268,7 @@ def test_real_body_mesh_renders_like_the_reference() -> None:
 
 @pytest.mark.parametrize("window", [0, 1])
 def test_drawing_only_the_moving_parts_scores_like_the_whole_body(window: int) -> None:
-    from tracker.body import descendants, dof_index
+    from tracker.model.skeleton import descendants, dof_index
 
     model = BodyModel()
     renderer = make_renderer(CAMERA, ErrorModel(truncation_m=0.1, window=window), "gl", batch=32)
@@ -334,8 +335,8 @@ def test_gl_errors_with_surfaces_follow_the_definition(scene: dict) -> None:
 def test_cropped_tiles_score_like_whole_images(window: int) -> None:
     """Tiles holding only the region a batch can change give the whole-image sums: for limb
     and root moves, a body half out of view, and one whose feet cross the near plane."""
-    from tracker.body import descendants, dof_index
-    from tracker.render_gl import GLDepthRenderer
+    from tracker.likelihood.gl import GLDepthRenderer
+    from tracker.model.skeleton import descendants, dof_index
 
     model = BodyModel()
     error_model = ErrorModel(truncation_m=0.1, window=window)
@@ -374,8 +375,8 @@ def test_cropped_tiles_score_like_whole_images(window: int) -> None:
 def test_a_new_observation_rescores_the_still_parts() -> None:
     """The still parts' error outside a batch's region is kept between the batches of one
     still image; a new frame's observation must replace it though the pose stays."""
-    from tracker.body import descendants, dof_index
-    from tracker.render_gl import GLDepthRenderer
+    from tracker.likelihood.gl import GLDepthRenderer
+    from tracker.model.skeleton import descendants, dof_index
 
     model = BodyModel()
     base = model.standing_state((0.0, 0.0, 3.0))
@@ -399,8 +400,8 @@ def test_a_new_observation_rescores_the_still_parts() -> None:
 def test_moving_parts_out_of_view_score_like_the_whole_body() -> None:
     """A body at the image's edge with an arm outside it: the arm's region is empty, and all
     of the error is the still parts'."""
-    from tracker.body import descendants, dof_index
-    from tracker.render_gl import GLDepthRenderer
+    from tracker.likelihood.gl import GLDepthRenderer
+    from tracker.model.skeleton import descendants, dof_index
 
     model = BodyModel()
     empty = 0

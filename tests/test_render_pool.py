@@ -7,10 +7,12 @@ import logging
 import numpy as np
 import pytest
 
-from tracker.body import DOFS, BodyModel, descendants, dof_index
-from tracker.render import Camera, ErrorModel, make_renderer
-from tracker.render_gl import GLDepthRenderer
-from tracker.render_pool import PooledRenderer
+from tracker.likelihood.backends import make_renderer
+from tracker.likelihood.gl import GLDepthRenderer
+from tracker.likelihood.pool import PooledRenderer
+from tracker.likelihood.render import Camera, ErrorModel
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import DOFS, descendants, dof_index
 
 CAMERA = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)
 MODEL = ErrorModel(truncation_m=0.1, window=1)
@@ -91,7 +93,7 @@ def test_a_helper_that_dies_loses_nothing(body_scene: dict, caplog: pytest.LogCa
         helper = r.helpers[0]
         helper.process.kill()
         helper.process.wait()
-        with caplog.at_level(logging.WARNING, logger="tracker.render_pool"):
+        with caplog.at_level(logging.WARNING, logger="tracker.likelihood.pool"):
             after = r.errors(m)
         assert "scored in this process" in caplog.text
         assert r.live_helpers() == []
@@ -110,7 +112,7 @@ def test_a_helper_whose_parent_is_gone_exits_quietly(when: str) -> None:
     from multiprocessing.connection import Connection
 
     ours, theirs = socket.socketpair()
-    helper = subprocess.Popen([sys.executable, "-m", "tracker.render_pool", str(theirs.fileno())],
+    helper = subprocess.Popen([sys.executable, "-m", "tracker.likelihood.pool", str(theirs.fileno())],
                               pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL,
                               stderr=subprocess.PIPE, text=True)
     theirs.close()
@@ -142,7 +144,7 @@ def test_a_helper_that_never_starts_is_dropped(body_scene: dict, monkeypatch: py
     with _pooled(s) as r:
         helper = r.helpers[0]
         monkeypatch.setattr(helper.conn, "poll", lambda timeout: False)  # as if it hung
-        with caplog.at_level(logging.WARNING, logger="tracker.render_pool"):
+        with caplog.at_level(logging.WARNING, logger="tracker.likelihood.pool"):
             got = r.errors(s["body"].skin_matrices(s["states"]))
         assert "did not start" in caplog.text
         assert r.live_helpers() == [] and r.helped == 0

@@ -15,14 +15,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.bench_scenes import frame_scores, main, run_scene_bench, scene_metrics
-from tracker.body import BodyModel
+from tracker.bench.hard_scenes import SUBJECT, hard_scenes, make_scene_recording
+from tracker.bench.scenes import frame_scores, main, run_scene_bench, scene_metrics
+from tracker.bench.synth import (
+    Box,
+    Excursion,
+    Props,
+    Scene,
+    SensorModel,
+    box_depths,
+    render_recording,
+    sway_motion,
+)
+from tracker.io.recording import JOINT_NAMES, Recording, load_recording, save_recording
+from tracker.io.results import TrackResult
+from tracker.likelihood.render import Camera
+from tracker.model.body import BodyModel
 from tracker.params import TrackerParams
-from tracker.recording import JOINT_NAMES, Recording, load_recording, save_recording
-from tracker.render import Camera
-from tracker.results import TrackResult
-from tracker.scenes import SUBJECT, hard_scenes, make_scene_recording
-from tracker.synth import Box, Excursion, Props, Scene, SensorModel, box_depths, render_recording, sway_motion
 from tracker.track import track_recording
 
 REPO = Path(__file__).resolve().parents[1]
@@ -233,7 +242,7 @@ def test_the_bench_command_refuses_an_unknown_scene(tmp_path: Path, capsys: pyte
 
 @pytest.mark.slow
 def test_full_size_scenes_with_the_default_parameters(tmp_path: Path) -> None:
-    """The benchmark itself (`python -m tracker.bench_scenes`, 50 frames a scene, about an hour)."""
+    """The benchmark itself (`python -m tracker.bench.scenes`, 50 frames a scene, about an hour)."""
     if not MOTION_DIR.is_dir():
         pytest.fail(f"no motion clips at {MOTION_DIR}; set MOTION_DIR to shared/motion")
     rows = {r["scene"]: r for r in run_scene_bench(tmp_path, TrackerParams(), 50, MOTION_DIR)["rows"]}

@@ -25,8 +25,8 @@ from app.session import Session
 from app.soak import buffered_messages, soak
 from app.soak import main as soak_main
 from app.wsclient import ViewerClient
+from tracker.io.recording import Recording, load_recording
 from tracker.params import TrackerParams
-from tracker.recording import Recording, load_recording
 from tracker.tracker import Tracker
 
 REPO = Path(__file__).resolve().parents[1]

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import tracker.track as track
-from tracker.bench_quality import delay_frames
+from tracker.bench.quality import delay_frames
+from tracker.io.recording import Intrinsics, Recording
 from tracker.params import TrackerParams
-from tracker.recording import Intrinsics, Recording
 from tracker.smoothing import JointSmoother, smooth_joints
 
 FPS = 25.0

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from helpers import wait_until
 
-from tracker.realsense import RealSenseDevice, realsense_source
-from tracker.recording import Intrinsics, save_recording
-from tracker.sources import DeviceFrame, LiveSource, PngFolderSource, RecordingSource, SourceError
+from tracker.io.realsense import RealSenseDevice, realsense_source
+from tracker.io.recording import Intrinsics, save_recording
+from tracker.io.sources import DeviceFrame, LiveSource, PngFolderSource, RecordingSource, SourceError
 
 CAMERA = Intrinsics(100.0, 101.0, 3.5, 2.5, 8, 6)
 

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.recording import load_recording
-from tracker.render import Camera
-from tracker.synth import BUNDLED, Scene, SensorModel, measure, plane_depths
+from tracker.bench.synth import BUNDLED, Scene, SensorModel, measure, plane_depths
+from tracker.io.recording import load_recording
+from tracker.likelihood.render import Camera
 
 REPO = Path(__file__).resolve().parents[1]
 

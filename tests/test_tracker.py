@@ -8,14 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tracker.body import JOINT_NAMES, LOWER, N_DOF, UPPER, BodyModel, dof_index
-from tracker.dynamics import log_prior, predict
-from tracker.likelihood import DepthLikelihood
+from tracker.bench.synth import Scene, SensorModel, plane_depths
+from tracker.io.recording import JOINT_NAMES, Intrinsics, load_recording, save_recording
+from tracker.likelihood.backends import make_renderer
+from tracker.likelihood.depth import DepthLikelihood
+from tracker.likelihood.render import Camera, ErrorModel
+from tracker.model.body import BodyModel
+from tracker.model.skeleton import LOWER, N_DOF, UPPER, dof_index
 from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
-from tracker.recording import Intrinsics, load_recording, save_recording
-from tracker.render import Camera, ErrorModel, make_renderer
-from tracker.search import hill_climb
-from tracker.synth import Scene, SensorModel, plane_depths
+from tracker.search.climb import hill_climb
+from tracker.search.prior import log_prior, predict
 from tracker.track import track_recording
 
 REPO = Path(__file__).resolve().parents[1]
@@ -204,7 +206,7 @@ def test_tracking_mesh_size_is_a_parameter_that_can_change_live() -> None:
 def test_search_scores_are_the_objective_of_the_states_they_name(monkeypatch: pytest.MonkeyPatch) -> None:
     """The scores the fast paths give (moving parts only, cropped tiles) must not drift from the
     full objective over a climb: at most one pixel at an exact triangle edge (5 nats) apart."""
-    import tracker.search as search
+    import tracker.search.climb as search
     import tracker.tracker as tracker_module
 
     gaps = []

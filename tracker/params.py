@@ -11,10 +11,11 @@ import json
 import types
 import typing
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-from tracker.npzfile import decode_json
-from tracker.preprocess import PreprocessParams
+from tracker.io.npzfile import decode_json
+from tracker.observe.preprocess import PreprocessParams
 
 
 def param(default: Any, lo: float | None = None, hi: float | None = None, unit: str = "",
@@ -156,6 +157,19 @@ class TrackerParams:
         if not isinstance(data, dict):
             raise ValueError("parameters must be a JSON object")
         return cls.from_dict(data)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> TrackerParams:
+        """Parameters from a JSON file; a file that cannot be read or parsed raises ValueError
+        with one sentence naming it."""
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise ValueError(f"cannot read parameters {path}: {exc.strerror}") from None
+        try:
+            return cls.from_json(text)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
 
     def replace_path(self, path: str, value: Any) -> TrackerParams:
         """A copy with one value changed, named like "search.max_passes"."""

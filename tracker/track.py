@@ -1,17 +1,21 @@
-"""Tracking a whole recording: the loop behind `python -m tracker track`."""
+"""Tracking a whole recording: the loop behind `python -m tracker track`, for an upright camera or
+one the camera set-up (tracker.observe.camera_setup) says is turned."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 
 import numpy as np
 
-from tracker.body import N_DOF
+from tracker.io.export.csv import joints_csv
+from tracker.io.recording import Recording
+from tracker.io.results import TrackResult
+from tracker.model.shape import BodyShape
+from tracker.model.skeleton import N_DOF
+from tracker.observe.camera_setup import CameraSetup, turn_matrix, turned_recording
 from tracker.params import TrackerParams
-from tracker.recording import Recording
-from tracker.results import TrackResult
-from tracker.shape import BodyShape
 from tracker.smoothing import smooth_joints
 from tracker.tracker import FrameResult, Tracker
 
@@ -82,3 +86,23 @@ def track_recording(
                 **{f"seconds_{k}": v for k, v in stages.items()},
                 **{f"detections_{k}": v for k, v in judged.items()}},
     )
+def track_with_setup(rec: Recording, params: TrackerParams, setup: CameraSetup,
+                     on_frame: Callable[[FrameResult, float], None] | None = None) -> TrackResult:
+    """Track `rec` as an upright camera would see it: the images turned back by the set-up's
+    quarter turns and the floor searched around its "up"; joints come back in `rec`'s camera
+    frame (the `state` stays the turned camera's; extras say how it was turned)."""
+    turns = setup.quarter_turns
+    up = turn_matrix(-turns) @ setup.up
+    p = replace(params, preprocess=replace(params.preprocess, floor_up=tuple(float(x) for x in up)))
+    result = track_recording(turned_recording(rec, -turns), p, on_frame=on_frame)
+    back = turn_matrix(turns).T
+    extras = {k: (v @ back).astype(np.float32) if k == "joints_raw" else v for k, v in result.extras.items()}
+    extras.update(camera_turns=np.array(turns), floor_plane=setup.floor_plane)
+    return replace(result, joints=(result.joints @ back).astype(np.float32), extras=extras)
+
+
+def floor_frame_csv(rec: Recording, result: TrackResult, setup: CameraSetup) -> str:
+    """A result's joints in the set-up's floor frame as CSV (the columns of the joint export)."""
+    joints = setup.to_floor(result.joints.astype(np.float64))
+    return joints_csv(joints, rec.timestamps - rec.timestamps[0],
+                      {"estimated": list(np.isfinite(joints).all(axis=(1, 2)).astype(int))})  # fmt: skip

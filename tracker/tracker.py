@@ -16,23 +16,24 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from tracker.association import Association, DetectionOutcome, associate
-from tracker.body import DOFS, JOINT_NAMES, N_DOF, PARENTS, BodyModel, descendants
-from tracker.confidence import joint_confidence
-from tracker.detect import Detection, DetectorError, detect_frame
-from tracker.dynamics import log_prior, predict, wrap_yaw
-from tracker.end_moves import end_steps, held_root_steps
-from tracker.evidence import TRUNK_PARTS, Anchor, chain_dofs
-from tracker.initialise import height_scale, root_candidates
-from tracker.likelihood import DepthLikelihood
-from tracker.limb_poses import RESTART_LIBRARY, with_limb_poses
+from tracker.evidence.association import Association, DetectionOutcome, associate
+from tracker.evidence.confidence import joint_confidence
+from tracker.evidence.propagate import TRUNK_PARTS, Anchor, chain_dofs
+from tracker.io.recording import JOINT_NAMES, Frame
+from tracker.likelihood.depth import DepthLikelihood
+from tracker.model.body import BodyModel
+from tracker.model.limb_poses import RESTART_LIBRARY, with_limb_poses
+from tracker.model.shape import BodyShape
+from tracker.model.skeleton import DOFS, N_DOF, PARENTS, descendants
+from tracker.model.skin import skin_vertices
+from tracker.observe.detect import Detection, DetectorError, detect_frame
+from tracker.observe.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.params import EvidenceParams, TrackerParams
-from tracker.preprocess import Preprocessed, hiding_surfaces, preprocess
-from tracker.recording import Frame
-from tracker.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
-from tracker.search import Move, Objective, SearchResult, hill_climb, search_steps
-from tracker.shape import BodyShape
-from tracker.skin import skin_vertices
+from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
+from tracker.search.end_moves import end_steps, held_root_steps
+from tracker.search.prior import log_prior, predict, wrap_yaw
+from tracker.search.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
+from tracker.search.start import height_scale, root_candidates
 
 
 @dataclass
@@ -248,7 +249,7 @@ class Tracker:
                    image_size: tuple[int, int], evidence: EvidenceParams | None = None) -> Association:
         """Prune, expand and test the detections against the climb's best pose (combined tracker);
         with evidence off, the climb's result as it is. `evidence` replaces the tracker's own
-        evidence parameters (tracker.bench_association replays variants of them)."""
+        evidence parameters (tracker.bench.association replays variants of them)."""
         ep = self.params.evidence if evidence is None else evidence
         if not (ep.use and detections):
             return Association(result.state, result.score, [], 0)
@@ -288,7 +289,7 @@ class Tracker:
         """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
         number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
         own steps (one limb) and the reach of the root's moves with the limbs held
-        (`trunk_shift_m`, tracker.end_moves). While tracking, the moves of hands and feet join
+        (`trunk_shift_m`, tracker.search.end_moves). While tracking, the moves of hands and feet join
         the single joints' when `search.end_reach_m` allows them; not in the start (see
         `_start`)."""
         s = self.params.search
@@ -409,7 +410,7 @@ class Tracker:
 
     def _recover(self, lik: DepthLikelihood, best: SearchResult, prior_fn: Objective) -> SearchResult:
         """Where the climbed pose leaves a patch of the subject unexplained, climb the limbs
-        again from the canonical poses that pass through it (see tracker.recovery). The patch is
+        again from the canonical poses that pass through it (see tracker.search.recovery). The patch is
         found at the likelihood's resolution (`likelihood.downsample`), `recover_px` counted at
         the sensor's."""
         sp = self.params.search

@@ -1,0 +1,178 @@
+"""Development tooling's command line: `python -m tracker.bench {generate,render,track,speed,...} ...`.
+
+`generate` renders the synthetic recordings (with ground truth) from the motion clips; the others
+are the benchmarks, each printing a table and writing JSON under --out-dir. Errors a user can
+cause end as one sentence on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from tracker.io.recording import RecordingError
+from tracker.params import TrackerParams
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
+BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh")
+
+
+class UserError(Exception):
+    """A problem with the user's input, reported as one sentence."""
+
+
+def _load_params(path: str | None) -> TrackerParams:
+    try:
+        return TrackerParams() if path is None else TrackerParams.from_file(path)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _cmd_generate(args: argparse.Namespace) -> None:
+    from tracker.bench.synth import BUNDLED, generate
+
+    names = list(BUNDLED) if args.bundled or not args.name else args.name
+    unknown = [n for n in names if n not in BUNDLED]
+    if unknown:
+        raise UserError(f"unknown recording {unknown[0]!r}; choose from {', '.join(BUNDLED)}")
+    motion_dir = Path(args.motion_dir)
+    if not motion_dir.is_dir():
+        raise UserError(
+            f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips"
+        )
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        path = out_dir / f"{name}.npz"
+        meta = generate(BUNDLED[name], motion_dir, path, backend=args.backend)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) from {meta['clip']}")
+
+
+def _variant(text: str) -> tuple[str, dict]:
+    """`NAME=JSON` of `bench association --variant` -> (name, evidence changes), checked."""
+    from tracker.bench.association import variant_params
+    from tracker.params import TrackerParams
+
+    name, sep, changes = text.partition("=")
+    try:
+        value = json.loads(changes) if sep else None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--variant {text!r}: not JSON after '=': {exc.msg}") from None
+    if not name or not isinstance(value, dict):
+        raise UserError(f"--variant {text!r}: give NAME={{\"evidence_parameter\": value, ...}}")
+    try:
+        variant_params(TrackerParams(), value)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise UserError(f"--variant {text!r}: {exc}") from None
+    return name, value
+
+
+def _cmd_bench(args: argparse.Namespace) -> None:
+    """Run the benchmark `args.what`; print its JSON with --json."""
+    out_dir = Path(args.out_dir)
+    if args.what == "render":
+        from tracker.bench.render import run_render_bench
+
+        result = run_render_bench(out_path=out_dir / "render.json", seconds_per_case=args.seconds)
+    elif args.what == "scenes":
+        from tracker.bench.scenes import run_scene_bench
+
+        result = run_scene_bench(out_dir, _load_params(args.params), frames=args.frames,
+                                 motion_dir=Path(args.motion_dir))
+    elif args.what == "quality":
+        from tracker.bench.quality import markdown, run_quality_bench
+
+        result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), _load_params(args.params))
+        print(markdown(result))
+    elif args.what == "association":
+        from tracker.bench.association import run_association_bench
+        from tracker.io.recording import load_recording
+
+        if not args.recording:
+            raise UserError("bench association needs --recording R.npz (with ground truth)")
+        variants = dict(_variant(v) for v in args.variant) if args.variant else None
+        recordings = {Path(r).stem: load_recording(r) for r in args.recording}
+        result = run_association_bench(out_dir, _load_params(args.params), recordings, variants)
+    elif args.what == "mesh":
+        from tracker.bench.mesh import run_mesh_bench
+
+        result = run_mesh_bench(out_dir)
+    elif args.what == "speed":
+        from tracker.bench.speed import run_speed_bench
+
+        result = run_speed_bench(out_dir, _load_params(args.params), frames=args.frames,
+                                 seconds=args.seconds,
+                                 recordings=[Path(r) for r in args.recording] if args.recording else None)
+    else:
+        from tracker.bench.track import run_track_bench
+
+        motion_dir = Path(args.motion_dir)
+        if not motion_dir.is_dir():
+            raise UserError(f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips")
+        if args.merge:
+            from tracker.bench.track import merge_compare
+
+            result = merge_compare(out_dir, [Path(d) for d in args.merge])
+        else:
+            result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
+                                     seconds=args.clip_seconds, clips=args.clip, compare=args.compare,
+                                     noise_seeds=args.noise_seeds)
+    if args.json:
+        print(json.dumps(result, indent=2))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m tracker.bench", description=__doc__)
+    sub = parser.add_subparsers(dest="what", required=True)
+
+    gen = sub.add_parser("generate", help="render synthetic recordings with ground truth")
+    gen.add_argument("name", nargs="*", help="bundled recording names (default: all)")
+    gen.add_argument("--bundled", action="store_true", help="regenerate every bundled recording")
+    gen.add_argument("--out-dir", default=str(REPO / "recordings"))
+    gen.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
+    gen.add_argument("--backend", choices=("gl", "ref"), default="gl")
+    gen.set_defaults(func=_cmd_generate)
+
+    options = argparse.ArgumentParser(add_help=False)
+    options.add_argument("--out-dir", default=str(REPO / "bench_results"))
+    options.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
+    options.add_argument("--frames", type=int, default=20,
+                       help="speed: frames of each recording; scenes: frames per scene")
+    options.add_argument("--recording", action="append",
+                       help="speed: a recording to use (repeatable; default: the bundled ones); "
+                            "association: a recording with ground truth (repeatable, required)")
+    options.add_argument("--variant", action="append", metavar="NAME=JSON",
+                       help="association: evidence parameters to replay, e.g. "
+                            "'passes3={\"climb_passes\": 3}' (repeatable; default: the default "
+                            "and three changes tried before)")
+    options.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
+    options.add_argument("--clip", action="append", help="track: only this clip (file stem); repeatable")
+    options.add_argument("--params", help="track: parameter JSON")
+    options.add_argument("--compare", action="store_true",
+                       help="track: model-based against combined on every recording, and a plot")
+    options.add_argument("--noise-seeds", type=int, default=1, metavar="K",
+                       help="track: render each clip K times, each with its own sensor noise")
+    options.add_argument("--merge", nargs="+", metavar="DIR",
+                       help="track: combine the --compare runs written to these --out-dir folders")
+    options.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
+    options.add_argument("--json", action="store_true", help="also print the JSON")
+    for name in BENCHMARKS:
+        sub.add_parser(name, parents=[options], help=f"the {name} benchmark").set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except (UserError, RecordingError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

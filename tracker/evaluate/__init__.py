@@ -1,0 +1,1 @@
+"""Scoring results against ground truth: joint errors, P@10cm, markers, left/right flips."""

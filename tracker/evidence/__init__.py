@@ -1,0 +1,1 @@
+"""Detections brought into the pose: unscented propagation, association, and per-joint confidence."""

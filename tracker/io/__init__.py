@@ -1,0 +1,1 @@
+"""Files and sources: recordings, dataset converters, live cameras, result files and exports."""

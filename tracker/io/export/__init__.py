@@ -1,0 +1,1 @@
+"""Exports of a result: BVH, CSV and animated glTF."""

@@ -1,0 +1,210 @@
+"""GL renderers in several processes sharing each batch of hypotheses.
+
+llvmpipe draws a batch's vertices on one thread, so one renderer leaves the other cores mostly
+idle; a second GL context in another process, scoring half of every batch, roughly doubles the
+hypotheses scored per second on two cores (see the README's speed section). The helpers are
+`python -m tracker.likelihood.pool FD` processes talking over a socket: the mesh and each frame's
+observation go to all of them, and every batch of two or more hypotheses is cut into one chunk
+per process, the first scored here while the others are scored there.
+
+A helper that dies or fails loses nothing: its chunk is scored here, a warning says so, and
+the pool goes on without it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import subprocess
+import sys
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import numpy as np
+
+from tracker.likelihood.gl import GLDepthRenderer
+from tracker.likelihood.render import Camera, DepthRenderer, ErrorModel
+from tracker.model.skin import SkinnedMesh
+
+log = logging.getLogger(__name__)
+STOP_WAIT_S = 5.0
+READY_WAIT_S = 60.0  # a helper not up by then (a hung GL start) is dropped
+
+
+class _Helper:
+    """One helper process and its end of the socket; `None` connection once it has failed."""
+
+    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int, crop: bool) -> None:
+        ours, theirs = socket.socketpair()
+        # The helper imports this package from where this process found it, whatever its cwd
+        # (-P: a checkout of another version in the cwd must not shadow it).
+        root = str(Path(__file__).resolve().parents[2])
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
+        self.process = subprocess.Popen(
+            [sys.executable, "-P", "-m", "tracker.likelihood.pool", str(theirs.fileno())],
+            pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env,
+        )
+        theirs.close()
+        self.conn: Connection | None = Connection(ours.detach())
+        self.ready = False
+        self.send(("init", camera, error_model, batch, crop))
+
+    def send(self, message: tuple) -> None:
+        if self.conn is None:
+            return
+        try:
+            self.conn.send(message)
+        except OSError as exc:
+            self.fail(f"could not be reached ({exc})")
+
+    def receive(self) -> object | None:
+        """The helper's next reply, or None if it has failed (and is now dropped)."""
+        if self.conn is None:
+            return None
+        try:
+            kind, value = self.conn.recv()
+        except (EOFError, OSError) as exc:
+            self.fail(f"stopped ({exc or 'connection closed'}; exit code {self.process.poll()})")
+            return None
+        if kind == "error":
+            self.fail(f"failed: {value}")
+            return None
+        return value
+
+    def wait_ready(self) -> bool:
+        if not self.ready and self.conn is not None:
+            if not self.conn.poll(READY_WAIT_S):
+                self.fail(f"did not start within {READY_WAIT_S:.0f} s")
+                return False
+            self.ready = self.receive() == "ready"
+        return self.ready
+
+    def fail(self, why: str) -> None:
+        log.warning("render helper process %s %s; its share is scored in this process",
+                    self.process.pid, why)
+        self.stop()
+
+    def stop(self) -> None:
+        if self.conn is not None:
+            try:
+                self.conn.send(("stop",))
+            except OSError:
+                pass
+            self.conn.close()
+            self.conn = None
+        try:
+            self.process.wait(STOP_WAIT_S)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+
+
+class PooledRenderer(DepthRenderer):
+    """A GLDepthRenderer here plus `processes - 1` helpers; the same scores, shared out."""
+
+    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int = 256, crop: bool = True,
+                 processes: int = 2) -> None:
+        super().__init__(camera, error_model)
+        if processes < 1:
+            raise ValueError(f"processes must be at least 1, got {processes}")
+        self.local = GLDepthRenderer(camera, error_model, batch=batch, crop=crop)
+        self.helpers = [_Helper(camera, error_model, batch, crop) for _ in range(processes - 1)]
+        self.helped = 0  # hypotheses the helpers scored
+
+    def live_helpers(self) -> list[_Helper]:
+        return [h for h in self.helpers if h.conn is not None]
+
+    def set_mesh(self, mesh: SkinnedMesh) -> None:
+        super().set_mesh(mesh)
+        self.local.set_mesh(mesh)
+        for h in self.live_helpers():
+            h.send(("mesh", mesh))
+
+    def set_observation(self, subject_depth: np.ndarray, surface: np.ndarray | None = None) -> None:
+        super().set_observation(subject_depth, surface)
+        self.local.set_observation(subject_depth, surface)
+        for h in self.live_helpers():
+            h.send(("observation", self.observation, surface))
+
+    def errors(self, skin_matrices: np.ndarray) -> np.ndarray:
+        m = self._checked(skin_matrices, need_observation=True)
+        return self._shared(m, ("errors",), self.local.errors)
+
+    def errors_moving(self, skin_matrices: np.ndarray, base: np.ndarray,
+                      moving: frozenset[int]) -> np.ndarray:
+        m = self._checked(skin_matrices, need_observation=True)
+        b = np.asarray(base, np.float32)
+        return self._shared(m, ("moving", b, moving),
+                            lambda chunk: self.local.errors_moving(chunk, b, moving))
+
+    def _shared(self, m: np.ndarray, call: tuple,
+                here: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """Score the first chunk of m here and one chunk on each ready helper."""
+        helpers = [h for h in self.live_helpers() if h.wait_ready()] if len(m) > 1 else []
+        chunks = np.array_split(m, len(helpers) + 1)
+        sent = []
+        for h, chunk in zip(helpers, chunks[1:], strict=True):
+            if len(chunk):
+                h.send((call[0], chunk, *call[1:]))
+                sent.append((h, chunk))
+        parts = [here(chunks[0])]
+        for h, chunk in sent:
+            got = h.receive()
+            if got is None:
+                parts.append(here(chunk))
+            else:
+                parts.append(np.asarray(got, np.float64))
+                self.helped += len(chunk)
+        return np.concatenate(parts)
+
+    def render_depth(self, skin_matrices: np.ndarray) -> np.ndarray:
+        return self.local.render_depth(skin_matrices)
+
+    def close(self) -> None:
+        for h in self.helpers:
+            h.stop()
+        self.helpers = []
+        self.local.close()
+
+
+def _serve(fd: int) -> None:
+    """A helper's loop: build the renderer from the first message, then answer calls."""
+    conn = Connection(fd)
+    renderer: GLDepthRenderer | None = None
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, ConnectionResetError):
+            break  # the parent closed its end, or was killed with a reply still unread
+        kind = message[0]
+        if kind == "stop":
+            break
+        try:
+            if kind == "init":
+                renderer = GLDepthRenderer(*message[1:3], batch=message[3], crop=message[4])
+                conn.send(("ok", "ready"))
+            elif kind == "mesh":
+                renderer.set_mesh(message[1])
+            elif kind == "observation":
+                renderer.set_observation(message[1], message[2])
+            elif kind == "errors":
+                conn.send(("ok", renderer.errors(message[1])))
+            elif kind == "moving":
+                conn.send(("ok", renderer.errors_moving(*message[1:])))
+        except (BrokenPipeError, ConnectionResetError):
+            break  # the parent is gone (stopped or killed mid-call): nobody to answer
+        except Exception as exc:  # noqa: BLE001 - reported to the parent, which scores it instead
+            try:
+                conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            except OSError:
+                pass  # the parent is gone as well
+            break
+    if renderer is not None:
+        renderer.close()
+
+
+if __name__ == "__main__":
+    _serve(int(sys.argv[1]))

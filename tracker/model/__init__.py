@@ -1,0 +1,1 @@
+"""The body: kinematic chain, shape, meshes, skinning and canonical limb poses."""

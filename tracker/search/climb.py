@@ -1,0 +1,173 @@
+"""Local hill climbing over the pose, from the root of the chain outward.
+
+For each degree of freedom a coarse grid of perturbations is scored, then a finer grid around
+the best. Limbs on different branches (head, two arms, two legs) touch different pixels, so
+their degrees of freedom at the same depth in their branch are searched in one batch and
+their best moves combined; the trunk's are searched one at a time. Passes repeat while the
+objective improves and the hypothesis budget lasts. The best state never gets worse.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracker.model.limb_poses import LIMB_LIBRARY, try_limb_poses
+from tracker.model.skeleton import DOFS, LOWER, PARENTS, PART_NAMES, UPPER, descendants
+
+Objective = Callable[[np.ndarray], np.ndarray]  # N x D states -> N scores (higher is better)
+# The same scores for N states that differ from a base state only in the parts named: lets a
+# renderer draw the rest of the body once per batch instead of once per hypothesis.
+MovingObjective = Callable[[np.ndarray, np.ndarray, frozenset[int]], np.ndarray]
+
+
+def moving_parts(directions: list[np.ndarray]) -> frozenset[int]:
+    """Parts whose pose changes when the state moves along any of these directions."""
+    parts: set[int] = set()
+    for direction in directions:
+        for d in np.flatnonzero(direction):
+            parts |= descendants(DOFS[d].part)
+    return frozenset(parts)
+
+
+def _branch_of_part(part: int) -> str:
+    """The limb a part belongs to, or "trunk" for pelvis/abdomen/chest."""
+    while PARENTS[part] > 2:
+        part = PARENTS[part]
+    return "trunk" if part <= 2 else PART_NAMES[part]
+
+
+@dataclass(frozen=True)
+class Move:
+    """A direction in state space searched as one coordinate; `dof` sets its grid width."""
+
+    dof: int
+    direction: np.ndarray
+
+
+def _unit(d: int) -> np.ndarray:
+    v = np.zeros(len(DOFS))
+    v[d] = 1.0
+    return v
+
+
+def search_steps(dofs: list[int] | None = None) -> list[list[Move]]:
+    """Moves grouped into steps: trunk ones alone, then the limbs' degrees of freedom side by
+    side, one per limb, from the shoulder or hip outward."""
+    dofs = list(range(len(DOFS))) if dofs is None else dofs
+    trunk: list[list[Move]] = []
+    branches: dict[str, list[int]] = {}
+    for d in dofs:
+        b = _branch_of_part(DOFS[d].part)
+        if b != "trunk":
+            branches.setdefault(b, []).append(d)
+            continue
+        trunk.append([Move(d, _unit(d))])
+    depth = max((len(v) for v in branches.values()), default=0)
+    limbs = [[Move(v[r], _unit(v[r])) for v in branches.values() if r < len(v)] for r in range(depth)]
+    return trunk + limbs
+
+
+@dataclass
+class SearchResult:
+    state: np.ndarray
+    score: float
+    pass_scores: list[float]  # best objective after each pass (first entry: the start)
+    hypotheses: int
+    tried_states: list[np.ndarray] = field(default_factory=list)
+    tried_scores: list[np.ndarray] = field(default_factory=list)
+
+    def best_tried(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """The k best distinct hypotheses evaluated, best first."""
+        states = np.concatenate(self.tried_states)
+        scores = np.concatenate(self.tried_scores)
+        order = np.argsort(-scores, kind="stable")[: 4 * k]
+        _, first = np.unique(np.round(states[order], 6), axis=0, return_index=True)
+        keep = order[np.sort(first)][:k]
+        return states[keep], scores[keep]
+
+
+def hill_climb(
+    objective: Objective,
+    start: np.ndarray,
+    *,
+    coarse_points: int,
+    coarse_rot: float,
+    coarse_trans: float,
+    fine_points: int,
+    fine_fraction: float,
+    max_passes: int,
+    min_gain: float,
+    max_hypotheses: int,
+    pass_shrink: float = 1.0,
+    limb_poses: bool = True,
+    steps: list[list[Move]] | None = None,
+    moving_objective: MovingObjective | None = None,
+    extra_steps: Callable[[np.ndarray], list[list[Move]]] | None = None,
+) -> SearchResult:
+    """Maximise `objective` from `start` by coordinate-wise grid search, inside joint limits.
+
+    Each pass after the first narrows the grids by `pass_shrink`, so later passes refine.
+    With `limb_poses`, canonical whole-limb poses are tried first (see tracker.model.limb_poses). Given a
+    `moving_objective`, each step's batch is scored with it (the same numbers, cheaper).
+    `extra_steps` gives, from the best state at the start of each pass, moves that depend on the
+    pose (see tracker.search.end_moves); they follow the fixed steps.
+    """
+    steps = search_steps() if steps is None else steps
+    half = np.array([coarse_trans if d.kind == "t" else coarse_rot for d in DOFS])
+    best = np.clip(start, LOWER, UPPER).astype(np.float64)
+    best_score = float(objective(best[None])[0])
+    result = SearchResult(best, best_score, [best_score], 1, [best[None]], [np.array([best_score])])
+
+    def score(states: np.ndarray, moving: frozenset[int] | None = None) -> np.ndarray:
+        if moving is not None and moving_objective is not None:
+            s = moving_objective(states, best, moving)
+        else:
+            s = objective(states)
+        result.hypotheses += len(states)
+        result.tried_states.append(states)
+        result.tried_scores.append(s)
+        return s
+
+    if limb_poses:
+        limbs = moving_parts([_unit(d) for dofs, _ in LIMB_LIBRARY for d in dofs])
+        best, best_score = try_limb_poses(lambda states: score(states, limbs), best, best_score)
+    step_parts = [moving_parts([m.direction for m in step]) for step in steps]
+    for n_pass in range(max_passes):
+        before = best_score
+        narrowing = pass_shrink**n_pass
+        extra = extra_steps(best) if extra_steps is not None else []
+        pass_steps = list(zip(steps, step_parts, strict=True))
+        pass_steps += [(step, moving_parts([m.direction for m in step])) for step in extra]
+        for step, parts in pass_steps:
+            for points, scale in ((coarse_points, 1.0), (fine_points, fine_fraction)):
+                if points == 0 or result.hypotheses >= max_hypotheses:
+                    continue
+                offsets = np.linspace(-1.0, 1.0, points + (points % 2) + 1)
+                offsets = offsets[offsets != 0.0]
+                k = len(offsets)
+                deltas = np.concatenate(
+                    [np.outer(narrowing * scale * half[m.dof] * offsets, m.direction) for m in step]
+                )
+                cands = np.clip(best + deltas, LOWER, UPPER)
+                s = score(cands, parts)
+                i = int(np.argmax(s))
+                combined, gains = best.copy(), 0
+                for j0 in range(0, len(cands), k):
+                    j = j0 + int(np.argmax(s[j0 : j0 + k]))
+                    if s[j] > best_score:
+                        combined, gains = combined + (cands[j] - best), gains + 1
+                if s[i] > best_score:
+                    best, best_score = cands[i].copy(), float(s[i])
+                if gains > 1:  # differs from the best only in this step's parts
+                    combined = np.clip(combined, LOWER, UPPER)
+                    c = float(score(combined[None], parts)[0])
+                    if c > best_score:
+                        best, best_score = combined, c
+        result.pass_scores.append(best_score)
+        if best_score - before < min_gain or result.hypotheses >= max_hypotheses:
+            break
+    result.state, result.score = best, best_score
+    return result

@@ -1,0 +1,43 @@
+"""Constant-velocity motion prior: V_t ~ N(V_{t-1}, Sigma), X_t = X_{t-1} + V_t.
+
+The state is a vector of angles and a root position, so "composing" pose and velocity is an
+addition here (with the root yaw wrapped); the prior's log density is the objective's second
+term and its prediction is where each frame's search starts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.model.skeleton import N_DOF, clamp_to_limits, dof_index
+from tracker.params import DynamicsParams
+
+_YAW = dof_index("root.yaw")
+
+
+def wrap_yaw(delta: np.ndarray) -> np.ndarray:
+    """State differences with the yaw component brought into [-pi, pi)."""
+    out = np.array(delta, dtype=np.float64, copy=True)
+    out[..., _YAW] = (out[..., _YAW] + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+def sigmas(params: DynamicsParams) -> np.ndarray:
+    """Per-degree-of-freedom acceleration standard deviations (D,)."""
+    s = np.full(N_DOF, params.accel_rot_rad)
+    s[:3] = params.accel_trans_m
+    return s
+
+
+def predict(previous: np.ndarray, velocity: np.ndarray, params: DynamicsParams) -> np.ndarray:
+    """The most likely next state: the last one moved on by the (damped) last velocity."""
+    return clamp_to_limits(previous + params.velocity_damping * velocity)
+
+
+def log_prior(
+    states: np.ndarray, previous: np.ndarray, velocity: np.ndarray, params: DynamicsParams
+) -> np.ndarray:
+    """log N(V_t; damped V_{t-1}, Sigma) up to a constant, for N x D candidate states -> (N,)."""
+    v = wrap_yaw(np.atleast_2d(states) - previous)
+    accel = (v - params.velocity_damping * velocity) / sigmas(params)
+    return -0.5 * np.sum(accel**2, axis=1)

@@ -1,0 +1,120 @@
+"""Automatic start: find the person, guess the root pose, fit the body size.
+
+Assumption (documented in the README): in the frame used, the person stands roughly upright or
+crouches, facing the camera within about 45 degrees. The floor, when seen, gives "up" and the
+height; otherwise the camera's -y is taken as up. Raised arms do not count towards the height.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from tracker.io.recording import JOINT_NAMES
+from tracker.model.body import BodyModel
+from tracker.model.shape import DEFAULT_HEIGHT_M
+from tracker.model.skeleton import BODY_TO_CAMERA, dof_index
+from tracker.observe.preprocess import Preprocessed, up_from_floor
+
+PELVIS_HEIGHT_RATIO = 0.53  # pelvis (hip centres) above the floor, as a share of stature
+SURFACE_TO_AXIS_M = 0.08  # the visible front surface lies this far in front of the body axis
+CENTRAL_HALF_WIDTH_M = 0.13  # the head lies within this of the body's centre line; raised hands not
+CROUCH_HEIGHT_RATIO = 0.76  # top of the head of someone crouching, as a share of their stature
+# A crouch (hips and knees bent, trunk leaning forward): the second kind of start pose.
+CROUCH_POSE = {"root.pitch": -0.3, "lumbar.rx": 0.6, "thorax.rx": 0.2, "l_hip.rx": -0.6,
+               "r_hip.rx": -0.6, "l_knee.flex": 1.6, "r_knee.flex": 1.6, "l_ankle.flex": -0.55,
+               "r_ankle.flex": -0.55}
+
+
+def up_vector(pre: Preprocessed) -> np.ndarray:
+    """Unit "up" in camera coordinates: the floor normal if there is a floor, else -y."""
+    return up_from_floor(pre.floor_plane)
+
+
+def core_points(pre: Preprocessed) -> np.ndarray:
+    """The subject's points near its median, so specks of wall or floor that segmentation let
+    through cannot stretch the height or move the root: within 0.6 m across and in depth."""
+    pts = pre.points.astype(np.float64)
+    centre = np.median(pts, axis=0)
+    near = (np.abs(pts[:, 0] - centre[0]) < 0.6) & (np.abs(pts[:, 2] - centre[2]) < 0.6)
+    return pts[near] if near.sum() >= 20 else pts
+
+
+def central_points(pts: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The points near the body's vertical centre line as the camera sees it: the head is
+    among them, hands raised to the sides are not."""
+    centre = np.median(pts, axis=0)
+    right = np.cross(up, centre / np.linalg.norm(centre))
+    right /= max(float(np.linalg.norm(right)), 1e-9)
+    central = np.abs((pts - centre) @ right) < CENTRAL_HALF_WIDTH_M
+    return pts[central] if central.sum() >= 20 else pts
+
+
+def estimate_height(pre: Preprocessed) -> float:
+    """Height of the subject from its points: top of head above the floor (hands raised above
+    the head left out)."""
+    up = up_vector(pre)
+    pts = central_points(core_points(pre), up)
+    if pre.floor_plane is not None:
+        plane = np.asarray(pre.floor_plane, dtype=np.float64)
+        scale = np.linalg.norm(plane[:3])
+        sign = 1.0 if plane[:3] @ up > 0 else -1.0
+        heights = sign * (pts @ plane[:3] + plane[3]) / scale
+        return float(np.percentile(heights, 99.5))
+    h = pts @ up
+    return float(np.percentile(h, 99.5) - np.percentile(h, 0.5))
+
+
+def root_candidates(pre: Preprocessed, model: BodyModel, yaws_deg: tuple[float, ...],
+                    crouching: bool = False) -> list[np.ndarray]:
+    """Standing (or crouching) states at the subject's position, upright along the floor normal,
+    at each yaw."""
+    pts = core_points(pre)
+    up = up_vector(pre)
+    centre = np.median(pts, axis=0)
+    # Put the pelvis at hip height above the lowest points, on the body axis behind the surface.
+    h_rel = (pts - centre) @ up
+    foot = centre + up * np.percentile(h_rel, 0.5)
+    pelvis = foot + up * PELVIS_HEIGHT_RATIO * model.shape.height
+    view = pelvis / np.linalg.norm(pelvis)
+    pelvis = pelvis + SURFACE_TO_AXIS_M * view
+    align = _rotation_between(np.array([0.0, -1.0, 0.0]), up)
+    out = []
+    for yaw in yaws_deg:
+        state = model.standing_state(position=pelvis)
+        target = align @ BODY_TO_CAMERA @ Rotation.from_euler("y", np.radians(yaw)).as_matrix()
+        y, x, z = Rotation.from_matrix(BODY_TO_CAMERA.T @ target).as_euler("YXZ")
+        state[3:6] = (y, x, z)
+        if crouching:
+            state = _crouched(model, state, foot, up)
+        out.append(state)
+    return out
+
+
+def _crouched(model: BodyModel, standing: np.ndarray, foot: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The standing state bent into CROUCH_POSE, lowered so its ankles are at ankle height above
+    the subject's lowest points."""
+    state = standing.copy()
+    for name, value in CROUCH_POSE.items():
+        state[dof_index(name)] += value
+    ankles = model.joints(state[None])[0][[JOINT_NAMES.index("left_ankle"), JOINT_NAMES.index("right_ankle")]]
+    lowest = float(np.min((ankles - foot) @ up))
+    state[:3] = state[:3] + up * (model.shape.ankle_height - lowest)
+    return state
+
+
+def height_scale(pre: Preprocessed, crouching: bool = False) -> float:
+    """Body scale factor from the measured height (of someone standing, or crouching), limited
+    to plausible adults and children."""
+    stature = estimate_height(pre) / (CROUCH_HEIGHT_RATIO if crouching else 1.0)
+    return float(np.clip(stature / DEFAULT_HEIGHT_M, 0.75, 1.2))
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector a to unit vector b."""
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if np.linalg.norm(v) < 1e-9:
+        return np.eye(3) if c > 0 else -np.eye(3)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
