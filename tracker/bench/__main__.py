@@ -1,17 +1,20 @@
 """Development tooling's command line: `python -m tracker.bench {generate,render,track,speed,...} ...`.
 
 `generate` renders the synthetic recordings (with ground truth) from the motion clips; the others
-are the benchmarks, each printing a table and writing JSON under --out-dir. Errors a user can
-cause end as one sentence on stderr and exit status 2.
+are the benchmarks, each printing a table, writing JSON under --out-dir and replacing its own
+stamped section of docs/benchmarks.md (not with --no-docs). Errors a user can cause end as one
+sentence on stderr and exit status 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from pathlib import Path
 
+from tracker.bench.report import DOCS_BENCHMARKS, DocsTarget
 from tracker.io.recording import RecordingError
 from tracker.params import TrackerParams
 
@@ -70,22 +73,31 @@ def _variant(text: str) -> tuple[str, dict]:
     return name, value
 
 
+def _docs(args: argparse.Namespace) -> DocsTarget | None:
+    """Where the run's tables go: docs/benchmarks.md (or --docs), stamped with this command."""
+    if args.no_docs:
+        return None
+    return DocsTarget(Path(args.docs), "python -m tracker.bench " + shlex.join(args.argv))
+
+
 def _cmd_bench(args: argparse.Namespace) -> None:
     """Run the benchmark `args.what`; print its JSON with --json."""
     out_dir = Path(args.out_dir)
+    docs = _docs(args)
     if args.what == "render":
         from tracker.bench.render import run_render_bench
 
-        result = run_render_bench(out_path=out_dir / "render.json", seconds_per_case=args.seconds)
+        result = run_render_bench(out_path=out_dir / "render.json", seconds_per_case=args.seconds, docs=docs)
     elif args.what == "scenes":
         from tracker.bench.scenes import run_scene_bench
 
         result = run_scene_bench(out_dir, _load_params(args.params), frames=args.frames,
-                                 motion_dir=Path(args.motion_dir))
+                                 motion_dir=Path(args.motion_dir), docs=docs)
     elif args.what == "quality":
         from tracker.bench.quality import markdown, run_quality_bench
 
-        result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), _load_params(args.params))
+        result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), _load_params(args.params),
+                                   docs=docs)
         print(markdown(result))
     elif args.what == "association":
         from tracker.bench.association import run_association_bench
@@ -95,17 +107,18 @@ def _cmd_bench(args: argparse.Namespace) -> None:
             raise UserError("bench association needs --recording R.npz (with ground truth)")
         variants = dict(_variant(v) for v in args.variant) if args.variant else None
         recordings = {Path(r).stem: load_recording(r) for r in args.recording}
-        result = run_association_bench(out_dir, _load_params(args.params), recordings, variants)
+        result = run_association_bench(out_dir, _load_params(args.params), recordings, variants, docs=docs)
     elif args.what == "mesh":
         from tracker.bench.mesh import run_mesh_bench
 
-        result = run_mesh_bench(out_dir)
+        result = run_mesh_bench(out_dir, docs=docs)
     elif args.what == "speed":
         from tracker.bench.speed import run_speed_bench
 
         result = run_speed_bench(out_dir, _load_params(args.params), frames=args.frames,
                                  seconds=args.seconds,
-                                 recordings=[Path(r) for r in args.recording] if args.recording else None)
+                                 recordings=[Path(r) for r in args.recording] if args.recording else None,
+                                 docs=docs)
     else:
         from tracker.bench.track import run_track_bench
 
@@ -115,11 +128,11 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         if args.merge:
             from tracker.bench.track import merge_compare
 
-            result = merge_compare(out_dir, [Path(d) for d in args.merge])
+            result = merge_compare(out_dir, [Path(d) for d in args.merge], docs=docs)
         else:
             result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
                                      seconds=args.clip_seconds, clips=args.clip, compare=args.compare,
-                                     noise_seeds=args.noise_seeds)
+                                     noise_seeds=args.noise_seeds, docs=docs)
     if args.json:
         print(json.dumps(result, indent=2))
 
@@ -159,13 +172,19 @@ def build_parser() -> argparse.ArgumentParser:
                        help="track: combine the --compare runs written to these --out-dir folders")
     options.add_argument("--motion-dir", default=str(DEFAULT_MOTION_DIR))
     options.add_argument("--json", action="store_true", help="also print the JSON")
+    options.add_argument("--no-docs", action="store_true",
+                         help="do not write the tables into the benchmarks file (for trial or partial runs)")
+    options.add_argument("--docs", default=str(DOCS_BENCHMARKS), metavar="MD",
+                         help="the benchmarks file whose section this run replaces (default: %(default)s)")
     for name in BENCHMARKS:
         sub.add_parser(name, parents=[options], help=f"the {name} benchmark").set_defaults(func=_cmd_bench)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         args.func(args)
     except (UserError, RecordingError) as exc:

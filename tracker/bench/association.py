@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import THRESHOLD_MM
 from tracker.evidence.association import Association
 from tracker.io.recording import Frame, Recording
@@ -143,8 +144,9 @@ def _num(value: float | None, spec: str) -> str:
 
 
 def run_association_bench(out_dir: Path, params: TrackerParams, recordings: dict[str, Recording],
-                          variants: dict[str, dict] | None = None) -> dict:
-    """Replay every variant on every recording; write association.json and association.md."""
+                          variants: dict[str, dict] | None = None, docs: DocsTarget | None = None) -> dict:
+    """Replay every variant on every recording; write association.json and association.md (and
+    with `docs` the table into the "association" section of that benchmarks file)."""
     changes = DEFAULT_VARIANTS if variants is None else variants
     evidence = {name: variant_params(params, c) for name, c in changes.items()}
     report: dict = {"params": params.to_dict(), "variants": changes, "recordings": []}
@@ -158,4 +160,6 @@ def run_association_bench(out_dir: Path, params: TrackerParams, recordings: dict
     table = markdown(report)
     (out_dir / "association.md").write_text(table + "\n")
     print(table)
+    if docs is not None:
+        docs.write("association", table)
     return report

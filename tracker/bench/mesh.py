@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.bench.report import DocsTarget
 from tracker.model.mesh import (
     RESOLUTIONS,
     body_capsules,
@@ -49,8 +50,9 @@ def field_times(shape: BodyShape, resolution: str) -> dict:
             "grid_points": int(np.prod([len(a) for a in axes]))}
 
 
-def run_mesh_bench(out_dir: Path) -> dict:
-    """Per resolution, the nine shapes' total time each way; writes mesh.json and prints a table."""
+def run_mesh_bench(out_dir: Path, docs: DocsTarget | None = None) -> dict:
+    """Per resolution, the nine shapes' total time each way; writes mesh.json and prints a table
+    (with `docs`, also into the "mesh" section of that benchmarks file)."""
     rows = []
     for resolution in RESOLUTIONS:
         times = [field_times(s, resolution) for s in start_shapes()]
@@ -64,6 +66,8 @@ def run_mesh_bench(out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     report = {"rows": rows}
     (out_dir / "mesh.json").write_text(json.dumps(report, indent=1))
+    if docs is not None:
+        docs.write("mesh", markdown(rows))
     return report
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.bench.report import DocsTarget
 from tracker.bench.setups import still_recording
 from tracker.bench.synth import ClipSpec, Scene, generate
 from tracker.evaluate.flips import count_flips
@@ -304,8 +305,10 @@ PARTS = ("confidence", "smoothing", "flips", "setups")
 
 
 def run_quality_bench(out_dir: Path, motion_dir: Path, params: TrackerParams, still_frames: int = 40,
-                      setup_frames: int = 20, parts: tuple[str, ...] = PARTS) -> dict:  # fmt: skip
-    """Generate what is missing, track everything once, measure; write quality.json and .md."""
+                      setup_frames: int = 20, parts: tuple[str, ...] = PARTS,
+                      docs: DocsTarget | None = None) -> dict:  # fmt: skip
+    """Generate what is missing, track everything once, measure; write quality.json and .md (and
+    with `docs` the tables into the "quality" section of that benchmarks file)."""
     params = replace(params, smoothing=0.0)
     cache = out_dir / "cache"
     made = _generated(out_dir / "recordings", motion_dir, still_frames, setup_frames)
@@ -335,6 +338,8 @@ def run_quality_bench(out_dir: Path, motion_dir: Path, params: TrackerParams, st
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "quality.json").write_text(json.dumps(report, indent=1))
     (out_dir / "quality.md").write_text(markdown(report))
+    if docs is not None:
+        docs.write("quality", markdown(report))
     return report
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.bench.report import DocsTarget
 from tracker.likelihood.gl import GLDepthRenderer
 from tracker.likelihood.render import Camera, ErrorModel
 from tracker.model.body import BodyModel
@@ -43,12 +44,14 @@ def run_render_bench(
     batches: Sequence[int] = (1, 16, 64, 256),
     seconds_per_case: float = 2.0,
     out_path: Path | str | None = Path("bench_results/render.json"),
+    docs: DocsTarget | None = None,
 ) -> dict:
     """Measure, print a table and write JSON: hypotheses/s per camera size and batch size.
 
     "naive" draws, scores and reads back one hypothesis at a time (`errors_naive`); the batched
     rows use `errors` with that many hypotheses per call, each call one draw. Rates are the best
-    of seconds_per_case / WINDOW_S windows per case (the mean is recorded too).
+    of seconds_per_case / WINDOW_S windows per case (the mean is recorded too). With `docs`, the
+    Markdown table replaces the "render" section of that benchmarks file.
     """
     body = BodyModel()
     mesh = body.tracking_mesh
@@ -119,4 +122,25 @@ def run_render_bench(
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(result, indent=2) + "\n")
         print(f"wrote {out}")
+    if docs is not None:
+        docs.write("render", markdown(result))
     return result
+
+
+def markdown(result: dict) -> str:
+    """Hypotheses/s per image size (rows) and variant (columns), the speed-up over naive in brackets,
+    so the batching's gain reads off one line per size."""
+    cases = result["cases"]
+    columns = list(dict.fromkeys((c["variant"], c["batch"]) for c in cases))
+    heads = ["naive" if v == "naive" else f"batch {n}" for v, n in columns]
+    lines = ["| size | " + " | ".join(heads) + " |", "| --- |" + " ---: |" * len(heads)]
+    for size in dict.fromkeys((c["width"], c["height"]) for c in cases):
+        row = {(c["variant"], c["batch"]): c for c in cases if (c["width"], c["height"]) == size}
+        cells = [f"{row[k]['hypotheses_per_s']:,.0f}" + ("" if k[0] == "naive" else
+                 f" ({row[k]['speedup_vs_naive']:.2f}x)") for k in columns]
+        lines.append(f"| {size[0]}x{size[1]} | " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(f"{result['mesh_triangles']:,}-triangle tracking mesh; renderer {result['gl_renderer']}; "
+                 f"best of {result['seconds_per_case'] / result['window_s']:.0f} windows of "
+                 f"{result['window_s']} s per case.")
+    return "\n".join(lines) + "\n"

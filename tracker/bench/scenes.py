@@ -23,6 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from tracker.bench.hard_scenes import HardScene, hard_scenes, make_scene_recording
+from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import THRESHOLD_MM, evaluate
 from tracker.io.recording import Recording, RecordingError, gt_in_vocabulary, load_recording
 from tracker.io.results import TrackResult
@@ -94,10 +95,11 @@ def _scene_key(hard: HardScene, frames: int, full: bool) -> str:
 
 
 def run_scene_bench(out_dir: Path, params: TrackerParams, frames: int, motion_dir: Path | None,
-                    names: list[str] | None = None) -> dict:  # fmt: skip
+                    names: list[str] | None = None, docs: DocsTarget | None = None) -> dict:  # fmt: skip
     """Generate (or reuse), track and score each scene; write JSON, Markdown and a picture.
 
-    Without `motion_dir` the scenes are the quick kind (swaying in place, half resolution).
+    Without `motion_dir` the scenes are the quick kind (swaying in place, half resolution). With
+    `docs`, the table replaces the "scenes" section of that benchmarks file.
     """
     scenes = hard_scenes(frames)
     unknown = [n for n in names or [] if n not in scenes]
@@ -127,6 +129,8 @@ def run_scene_bench(out_dir: Path, params: TrackerParams, frames: int, motion_di
     (out_dir / "scenes.md").write_text(markdown_table(rows))
     if rows:
         cv2.imwrite(str(out_dir / "scenes.png"), score_picture(rows))
+    if docs is not None and rows:
+        docs.write("scenes", markdown_table(rows))
     return report
 
 

@@ -28,6 +28,7 @@ import numpy as np
 from tracker.bench.calls import CALL_SIZES, call_pattern
 from tracker.bench.calls import markdown as calls_markdown
 from tracker.bench.render import WINDOW_S, _camera, _window
+from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import evaluate
 from tracker.io.recording import Recording, load_recording
 from tracker.likelihood.gl import GLDepthRenderer
@@ -231,8 +232,10 @@ def _merged(base: dict, change: dict) -> dict:
 
 
 def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
-                    recordings: list[Path] | None = None, seconds: float = 4.0) -> dict:
-    """Both parts; prints tables, writes speed.json and speed.md into `out_dir`."""
+                    recordings: list[Path] | None = None, seconds: float = 4.0,
+                    docs: DocsTarget | None = None) -> dict:
+    """Both parts; prints tables, writes speed.json and speed.md into `out_dir` (and with `docs`
+    the same tables into the "speed" section of that benchmarks file)."""
     repo = Path(__file__).resolve().parents[2]
     paths = recordings or sorted((repo / "recordings").glob("*.npz"))
     recs = {p.stem: _first(load_recording(p), frames) for p in paths}
@@ -255,6 +258,8 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "speed.json").write_text(json.dumps(report, indent=1))
     (out_dir / "speed.md").write_text(markdown(report) + "\n" + calls_table)
+    if docs is not None:
+        docs.write("speed", markdown(report) + "\n" + calls_table)
     return report
 
 

@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from tracker.bench.bvh import load_motion
+from tracker.bench.report import DocsTarget
 from tracker.bench.synth import ClipSpec, Scene, generate
 from tracker.evaluate.joints import evaluate
 from tracker.io.recording import gt_in_vocabulary, load_recording
@@ -106,11 +107,13 @@ def noise_variant(spec: ClipSpec, k: int) -> ClipSpec:
 
 
 def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seconds: float = 4.0,
-                    clips: list[str] | None = None, compare: bool = False, noise_seeds: int = 1) -> dict:
+                    clips: list[str] | None = None, compare: bool = False, noise_seeds: int = 1,
+                    docs: DocsTarget | None = None) -> dict:
     """Generate (or reuse) each clip's recording, track it, evaluate it; write JSON and Markdown.
     With `compare`, each recording is tracked model-based and combined, and the per-frame error
     of the recording model-based does worst on is plotted. With `noise_seeds` > 1, each clip is
-    rendered and tracked that many times, each with its own noise (see `noise_variant`)."""
+    rendered and tracked that many times, each with its own noise (see `noise_variant`). With
+    `docs`, the finished table replaces its section of that benchmarks file (`docs_section`)."""
     if noise_seeds < 1:
         raise ValueError(f"noise_seeds must be at least 1, not {noise_seeds}")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -139,10 +142,12 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
     if compare and rows:
         hardest = min(rows, key=lambda r: r["model_based"]["p_at_10cm"])
         plot_errors(hardest, out_dir / "compare_error.png")
+    if docs is not None and rows:
+        docs.write(docs_section(rows, compare), _table(rows, report["overall"], compare))
     return report
 
 
-def merge_compare(out_dir: Path, parts: list[Path]) -> dict:
+def merge_compare(out_dir: Path, parts: list[Path], docs: DocsTarget | None = None) -> dict:
     """One comparison from several runs' compare.json (runs split over clips to use more cores):
     rows in clip order, the overall scores, the table and the plot of the hardest recording."""
     reports = [json.loads((Path(d) / "compare.json").read_text()) for d in parts]
@@ -153,7 +158,21 @@ def merge_compare(out_dir: Path, parts: list[Path]) -> dict:
     report = _write_report(out_dir, rows, variants(params, True), params, True)
     if rows:
         plot_errors(min(rows, key=lambda r: r["model_based"]["p_at_10cm"]), out_dir / "compare_error.png")
+    if docs is not None and rows:
+        docs.write(docs_section(rows, True), _table(rows, report["overall"], True))
     return report
+
+
+def docs_section(rows: list[dict], compare: bool) -> str:
+    """The benchmarks file's section for these rows: one each for the plain run, the comparison,
+    and the comparison over several noise renderings, so that one never overwrites another."""
+    if not compare:
+        return "track"
+    return "compare-noise" if any(r.get("noise", 0) for r in rows) else "compare"
+
+
+def _table(rows: list[dict], summary: dict, compare: bool) -> str:
+    return compare_table(rows, summary) if compare else markdown_table(rows, summary["tracker"])
 
 
 def _write_report(out_dir: Path, rows: list[dict], trackers: dict[str, TrackerParams],
@@ -164,8 +183,7 @@ def _write_report(out_dir: Path, rows: list[dict], trackers: dict[str, TrackerPa
               "overall": summary}
     stem = "compare" if compare else "track"
     (out_dir / f"{stem}.json").write_text(json.dumps(report, indent=1))
-    table = compare_table(rows, summary) if compare else markdown_table(rows, summary["tracker"])
-    (out_dir / f"{stem}.md").write_text(table)
+    (out_dir / f"{stem}.md").write_text(_table(rows, summary, compare))
     return report
 
 
