@@ -27,8 +27,8 @@ from tracker.params import EvidenceParams, TrackerParams
 from tracker.search.climb import Objective, SearchResult
 from tracker.tracker import FrameResult, Tracker
 
-# The changes tried by tracking runs over the eleven benchmark recordings (README, "Model-based
-# against combined"), each of which those runs found worse than the default.
+# The changes tried by tracking runs over the eleven benchmark recordings (docs/experiments.md,
+# "Detections and association"), each of which those runs found worse than the default.
 DEFAULT_VARIANTS: dict[str, dict] = {
     "default": {},
     "min_score 0.35": {"min_score": 0.35},

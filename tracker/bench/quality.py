@@ -348,7 +348,7 @@ def _f(value: float | None, spec: str) -> str:
 
 
 def markdown(report: dict) -> str:
-    """The report's tables, as the README quotes them."""
+    """The report's tables, as docs/benchmarks.md holds them."""
     out = []
     if "confidence" in report:
         c = report["confidence"]

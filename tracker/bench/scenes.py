@@ -148,7 +148,7 @@ def markdown_row(r: dict) -> str:
 
 
 def markdown_table(rows: list[dict]) -> str:
-    """The README's table: one row per scene."""
+    """The benchmark's table (docs/benchmarks.md): one row per scene."""
     lines = [
         "| scene | frames | P@10cm | mean error (mm) | frames lost | out of view | rows while out "
         "| frames to recover after return | after each loss | frames/s |",

@@ -11,7 +11,7 @@ few centimetres in front of or behind what it overlaps (the median offset of its
 for the arms, laid over the torso while the real arm's pixels are left unexplained beside the
 shoulder. A head, hand or foot detection that association accepted or found already explained
 confirms its part and raises the score of the joints it carries. The thresholds are calibrated
-on generated recordings (README, Tracking quality)."""
+on generated recordings (docs/benchmarks.md, Tracking quality)."""
 
 from __future__ import annotations
 
@@ -176,7 +176,7 @@ def confirmed_joints(outcomes: Sequence[DetectionOutcome]) -> np.ndarray:
 
 
 def confidence_from(evidence: JointEvidence, confirmed: np.ndarray, lost: bool | np.ndarray) -> np.ndarray:
-    """The calibrated map from evidence to confidence (README, Tracking quality): enough of the
+    """The calibrated map from evidence to confidence (docs/benchmarks.md, quality): enough of the
     joint's parts seen and matching, times no depth offset, raised by a confirmed detection.
     Elementwise, so (T, 16) evidence with (T, 1) `lost` gives a whole recording's."""
     seen = _ramp(evidence.seen, SEEN_LOW, SEEN_HIGH)

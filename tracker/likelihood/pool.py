@@ -2,7 +2,7 @@
 
 llvmpipe draws a batch's vertices on one thread, so one renderer leaves the other cores mostly
 idle; a second GL context in another process, scoring half of every batch, roughly doubles the
-hypotheses scored per second on two cores (see the README's speed section). The helpers are
+hypotheses scored per second on two cores (docs/benchmarks.md, Speed). The helpers are
 `python -m tracker.likelihood.pool FD` processes talking over a socket: the mesh and each frame's
 observation go to all of them, and every batch of two or more hypotheses is cut into one chunk
 per process, the first scored here while the others are scored there.

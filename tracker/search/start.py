@@ -1,6 +1,6 @@
 """Automatic start: find the person, guess the root pose, fit the body size.
 
-Assumption (documented in the README): in the frame used, the person stands roughly upright or
+Assumption (documented in docs/design.md): in the frame used, the person stands roughly upright or
 crouches, facing the camera within about 45 degrees. The floor, when seen, gives "up" and the
 height; otherwise the camera's -y is taken as up. Raised arms do not count towards the height.
 """
