@@ -141,6 +141,6 @@ def markdown(result: dict) -> str:
         lines.append(f"| {size[0]}x{size[1]} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(f"{result['mesh_triangles']:,}-triangle tracking mesh; renderer {result['gl_renderer']}; "
-                 f"best of {result['seconds_per_case'] / result['window_s']:.0f} windows of "
-                 f"{result['window_s']} s per case.")
+                 f"{result['seconds_per_case'] / result['window_s']:.0f} x {result['window_s']} s windows "
+                 "per case, the best reported.")
     return "\n".join(lines) + "\n"
