@@ -8,7 +8,8 @@ import pytest
 
 from tracker.io.recording import JOINT_NAMES
 from tracker.model.body import BodyModel
-from tracker.model.skeleton import N_DOF, dof_index
+from tracker.model.skeleton import BODY_CHAIN, N_DOF, dof_index
+from tracker.params import SearchParams
 from tracker.search.climb import hill_climb, search_steps
 from tracker.search.end_moves import end_steps, held_root_steps
 
@@ -73,9 +74,10 @@ def test_end_moves_bring_a_hand_to_a_target_that_single_joints_reach_slowly() ->
         return -np.linalg.norm(MODEL.joints(states)[:, wrist] - target, axis=1) * 1000
 
     def climb(with_end: bool) -> float:
-        result = hill_climb(objective, start, coarse_points=6, coarse_rot=0.35, coarse_trans=0.08,
-                            fine_points=4, fine_fraction=0.25, max_passes=3, min_gain=0.0,
-                            max_hypotheses=10_000, limb_poses=False, steps=search_steps(arm),
+        params = SearchParams(coarse_points=6, coarse_rot_rad=0.35, coarse_trans_m=0.08, fine_points=4,
+                              fine_fraction=0.25, max_passes=3, min_gain=0.0, max_hypotheses=10_000,
+                              pass_shrink=1.0, limb_poses=False)
+        result = hill_climb(objective, start, BODY_CHAIN, params, steps=search_steps(BODY_CHAIN, arm),
                             extra_steps=(lambda s: end_steps(MODEL, s, set(arm), 0.15 / 0.35))
                             if with_end else None)  # fmt: skip
         return -result.score

@@ -1,12 +1,13 @@
 """Evidence propagation (unscented update) and data association of detections."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from tracker.bench.synth import SensorModel
 from tracker.evidence.association import associate, matched_support, support
 from tracker.evidence.propagate import (
-    TRUNK_PARTS,
     anchor_positions,
     anchors,
     chain_dofs,
@@ -18,7 +19,7 @@ from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.likelihood.render import Camera, ErrorModel
 from tracker.model.body import BodyModel
-from tracker.model.skeleton import DOFS, dof_index
+from tracker.model.skeleton import BODY_CHAIN, DOFS, TRUNK_PARTS, dof_index
 from tracker.observe.detect import Detection
 from tracker.params import EvidenceParams, LikelihoodParams, SearchParams
 from tracker.search.climb import hill_climb, search_steps
@@ -82,11 +83,9 @@ class _Scene:
         s = SearchParams()
         limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
         return hill_climb(
-            lambda states: self.objective(states) + backing(states), start,
-            coarse_points=s.coarse_points, coarse_rot=s.coarse_rot_rad,
-            coarse_trans=s.coarse_trans_m, fine_points=s.fine_points, fine_fraction=s.fine_fraction,
-            max_passes=2, min_gain=s.min_gain, max_hypotheses=2000, pass_shrink=s.pass_shrink,
-            limb_poses=False, steps=search_steps(limb),
+            lambda states: self.objective(states) + backing(states), start, BODY_CHAIN,
+            replace(s, max_passes=2, max_hypotheses=2000, limb_poses=False),
+            steps=search_steps(BODY_CHAIN, limb),
         )
 
 

@@ -14,7 +14,8 @@ from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.likelihood.render import Camera, ErrorModel
 from tracker.model.body import BodyModel
-from tracker.model.skeleton import LOWER, N_DOF, UPPER, dof_index
+from tracker.model.limb_poses import LIMB_LIBRARY
+from tracker.model.skeleton import BODY_CHAIN, LOWER, N_DOF, UPPER, dof_index
 from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
 from tracker.search.climb import hill_climb
 from tracker.search.prior import log_prior, predict
@@ -66,12 +67,9 @@ def test_search_recovers_a_known_pose_from_a_perturbed_start(model: BodyModel, r
         tried.append(states)
         return lik.log_likelihood(model.skin_matrices(states))
 
-    s = SearchParams()
-    result = hill_climb(
-        objective, start, coarse_points=s.coarse_points, coarse_rot=0.3, coarse_trans=0.08,
-        fine_points=s.fine_points, fine_fraction=s.fine_fraction, max_passes=6, min_gain=0.5,
-        max_hypotheses=20000, pass_shrink=s.pass_shrink,
-    )
+    s = SearchParams(coarse_rot_rad=0.3, coarse_trans_m=0.08, max_passes=6, min_gain=0.5,
+                     max_hypotheses=20000)
+    result = hill_climb(objective, start, BODY_CHAIN, s, limb_library=LIMB_LIBRARY)
     lik.close()
     err = np.linalg.norm(model.joints(result.state[None])[0] - model.joints(truth[None])[0], axis=1)
     start_err = np.linalg.norm(model.joints(start[None])[0] - model.joints(truth[None])[0], axis=1)
@@ -211,8 +209,8 @@ def test_search_scores_are_the_objective_of_the_states_they_name(monkeypatch: py
 
     gaps = []
 
-    def checked_climb(objective, start, **kw):
-        result = search.hill_climb(objective, start, **kw)
+    def checked_climb(objective, start, *args, **kw):
+        result = search.hill_climb(objective, start, *args, **kw)
         gaps.append(result.score - float(objective(result.state[None])[0]))
         return result
 

@@ -71,7 +71,9 @@ class SearchParams:
                             "a patch of the subject left unexplained this large; 0 = never")
     recover_poses: int = param(8, 1, 96, "poses", "canonical limb poses climbed per recovery")
     min_gain: float = param(0.5, 0.0, 100.0, "nats", "stop when a pass gains less than this")
-    max_hypotheses: int = param(4000, 100, 100000, "", "per-frame budget of evaluated poses")
+    max_hypotheses: int = param(4000, 100, 100000, "", "budget of evaluated poses of the frame's climb")
+    local_budget: float = param(4.0, 0.25, 20.0, "x", "budget of each other climb (the start's, a limb's "
+                                "from a canonical pose, the body fit's, a detection's) in max_hypotheses")
     keep_best: int = param(48, 1, 512, "", "hypotheses kept in the result for display")
 
 

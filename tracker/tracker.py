@@ -18,17 +18,17 @@ import numpy as np
 
 from tracker.evidence.association import Association, DetectionOutcome, associate
 from tracker.evidence.confidence import joint_confidence
-from tracker.evidence.propagate import TRUNK_PARTS, Anchor, chain_dofs
+from tracker.evidence.propagate import Anchor, chain_dofs
 from tracker.io.recording import JOINT_NAMES, Frame
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.model.body import BodyModel
-from tracker.model.limb_poses import RESTART_LIBRARY, with_limb_poses
+from tracker.model.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, with_limb_poses
 from tracker.model.shape import BodyShape
-from tracker.model.skeleton import DOFS, N_DOF, PARENTS, descendants
+from tracker.model.skeleton import BODY_CHAIN, DOFS, N_DOF, PARENTS, TRUNK_PARTS, descendants
 from tracker.model.skin import skin_vertices
 from tracker.observe.detect import Detection, DetectorError, detect_frame
 from tracker.observe.preprocess import Preprocessed, hiding_surfaces, preprocess
-from tracker.params import EvidenceParams, TrackerParams
+from tracker.params import EvidenceParams, SearchParams, TrackerParams
 from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.search.end_moves import end_steps, held_root_steps
 from tracker.search.prior import log_prior, predict, wrap_yaw
@@ -95,7 +95,6 @@ class Tracker:
         self.previous: Preprocessed | None = None
         self.lost_count = 0
         self._grids: tuple[BodyModel, list[LimbGrid]] | None = None  # recovery's, for this body
-        self._starting = False  # inside the automatic start, whose climbs move single joints
 
     @classmethod
     def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
@@ -151,25 +150,13 @@ class Tracker:
         lkp = self.params.likelihood
         lik.set_frame(pre.subject_depth,
                       hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None)
-        status = "tracking"
         t1 = time.perf_counter()
         if self.state is None:
             result, prior_fn = self._start(pre, lik), None
             tracked, status = result.state, "started"
         else:
-            prev, vel = self.state, self.velocity
-            dyn = self.params.dynamics
-
-            def prior_fn(states: np.ndarray) -> np.ndarray:
-                return log_prior(states, prev, vel, dyn)
-
-            result = self._climb(lik, predict(prev, vel, dyn), prior_fn)
-            tracked = result.state
-            every = self.params.search.restart_every
-            if every and frame.index % every == 0:
-                limb = (frame.index // every) % len(RESTART_LIBRARY)
-                result = self._restart_limbs(lik, result, None, prior_fn, [limb])
-            result = self._recover(lik, result, prior_fn)
+            result, prior_fn, tracked = self._track(lik, frame.index)
+            status = "tracking"
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
@@ -232,6 +219,39 @@ class Tracker:
 
     # --- parts ------------------------------------------------------------------------
 
+    def _track(self, lik: DepthLikelihood, index: int) -> tuple[SearchResult, Objective, np.ndarray]:
+        """The search of a tracked frame: predict with the constant-velocity prior, climb from the
+        prediction (the frame's own search parameters), then climb a limb again from its canonical
+        poses every `search.restart_every` frames, and recover limbs that leave a patch of the
+        subject unexplained. Returns the result, the prior it was scored with, and the climb's own
+        state (what the velocity follows)."""
+        prev, vel = self.state, self.velocity
+        assert prev is not None
+        dyn = self.params.dynamics
+
+        def prior_fn(states: np.ndarray) -> np.ndarray:
+            return log_prior(states, prev, vel, dyn)
+
+        result = self._climb(lik, predict(prev, vel, dyn), self.params.search, prior_fn)
+        tracked = result.state
+        every = self.params.search.restart_every
+        if every and index % every == 0:
+            limb = (index // every) % len(RESTART_LIBRARY)
+            result = self._restart_limbs(lik, result, None, prior_fn, [limb])
+        return self._recover(lik, result, prior_fn), prior_fn, tracked
+
+    def _local(self, passes: int, scale: float = 1.0, limb_poses: bool = False,
+               end_moves: bool = True) -> SearchParams:
+        """The search parameters of a climb other than the frame's own (the start's, a limb's from
+        a canonical pose, the body fit's, a detection's): its own passes, grids `scale` times as
+        wide, `search.local_budget` times the hypotheses; the hands' and feet's moves only with
+        `end_moves`."""
+        s = self.params.search
+        return replace(s, max_passes=passes, coarse_rot_rad=s.coarse_rot_rad * scale,
+                       coarse_trans_m=s.coarse_trans_m * scale,
+                       max_hypotheses=int(s.max_hypotheses * s.local_budget), limb_poses=limb_poses,
+                       end_reach_m=s.end_reach_m if end_moves else 0.0)  # fmt: skip
+
     def _detect(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> list[Detection]:
         """Head/hand/foot detections for the debugger; evidence propagation will use them."""
         if not self.params.detect:
@@ -261,8 +281,8 @@ class Tracker:
             def prior(states: np.ndarray) -> np.ndarray:
                 return backing(states) + (prior_fn(states) if prior_fn is not None else 0.0)
 
-            return self._climb(lik, start, prior, passes=ep.climb_passes, steps=search_steps(limb),
-                               limb_poses=False, trunk_shift_m=ep.trunk_shift_m)
+            return self._climb(lik, start, self._local(ep.climb_passes), prior,
+                               steps=search_steps(BODY_CHAIN, limb), trunk_shift_m=ep.trunk_shift_m)
 
         out = associate(self.model, detections, result.state, result.score, climb, ep, image_size)
         timings["evidence"] = time.perf_counter() - t
@@ -283,25 +303,23 @@ class Tracker:
             self.likelihood.set_mesh(self.model.tracking_mesh)
         return self.likelihood
 
-    def _climb(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None = None,
-               passes: int | None = None, scale: float = 1.0, steps: list[list[Move]] | None = None,
-               limb_poses: bool | None = None, trunk_shift_m: float = 0.0) -> SearchResult:
-        """Hill-climb log-likelihood (+ prior) from `start`; the automatic start passes its own
-        number of passes, wider grids (`scale`) and a larger budget; evidence propagation its
-        own steps (one limb) and the reach of the root's moves with the limbs held
-        (`trunk_shift_m`, tracker.search.end_moves). While tracking, the moves of hands and feet join
-        the single joints' when `search.end_reach_m` allows them; not in the start (see
-        `_start`)."""
-        s = self.params.search
+    def _climb(self, lik: DepthLikelihood, start: np.ndarray, search: SearchParams,
+               prior_fn: Objective | None = None, steps: list[list[Move]] | None = None,
+               trunk_shift_m: float = 0.0) -> SearchResult:
+        """Hill-climb log-likelihood (+ prior) from `start` with the grids, passes and budget of
+        `search` (the frame's own, or `_local`'s); evidence propagation passes its own steps (one
+        limb) and the reach of the root's moves with the limbs held (`trunk_shift_m`,
+        tracker.search.end_moves). The moves of hands and feet join the single joints' when
+        `search.end_reach_m` allows them."""
         model = self.model
         climbed = set(range(N_DOF)) if steps is None else {m.dof for step in steps for m in step}
 
         def moves_of_ends(state: np.ndarray) -> list[list[Move]]:
             moves = []
-            if s.end_reach_m:
-                moves += end_steps(model, state, climbed, s.end_reach_m / s.coarse_rot_rad)
+            if search.end_reach_m:
+                moves += end_steps(model, state, climbed, search.end_reach_m / search.coarse_rot_rad)
             if trunk_shift_m:
-                moves += held_root_steps(model, state, trunk_shift_m / s.coarse_trans_m)
+                moves += held_root_steps(model, state, trunk_shift_m / search.coarse_trans_m)
             return moves
 
         def objective(states: np.ndarray) -> np.ndarray:
@@ -319,21 +337,9 @@ class Tracker:
             return score + prior_fn(states) if prior_fn is not None else score
 
         return hill_climb(
-            objective,
-            start,
-            coarse_points=s.coarse_points,
-            coarse_rot=s.coarse_rot_rad * scale,
-            coarse_trans=s.coarse_trans_m * scale,
-            fine_points=s.fine_points,
-            fine_fraction=s.fine_fraction,
-            max_passes=s.max_passes if passes is None else passes,
-            min_gain=s.min_gain,
-            max_hypotheses=s.max_hypotheses * (4 if passes else 1),
-            pass_shrink=s.pass_shrink,
-            limb_poses=s.limb_poses if limb_poses is None else limb_poses,
-            steps=steps,
+            objective, start, BODY_CHAIN, search, limb_library=LIMB_LIBRARY, steps=steps,
             moving_objective=moving_objective if self.params.draw_moving_only else None,
-            extra_steps=moves_of_ends if (s.end_reach_m or trunk_shift_m) and not self._starting else None,
+            extra_steps=moves_of_ends if search.end_reach_m or trunk_shift_m else None,
         )
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
@@ -348,26 +354,22 @@ class Tracker:
         frame by 32 nats better, and the ankles stayed 12-14 cm off for the whole recording
         (P@10cm 0.863, against 0.991).
         """
-        self._starting = True
-        try:
-            return self._start_climbs(pre, lik)
-        finally:
-            self._starting = False
-
-    def _start_climbs(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
+        limb_poses = self.params.search.limb_poses
+        wide = self._local(3, 1.5, limb_poses, end_moves=False)  # from each standing start and a crouch
+        narrow = self._local(2, 1.0, limb_poses, end_moves=False)  # the best of them again
         best: SearchResult | None = None
         best_model = self.model
         for crouching, yaws in ((False, (-30.0, 0.0, 30.0)), (True, (0.0,))):
             if self._fit_shape:
                 self._set_shape(BodyShape.for_height(height_scale(pre, crouching) * BodyShape().height), lik)
-            posture = max((self._climb(lik, start, passes=3, scale=1.5)
+            posture = max((self._climb(lik, start, wide)
                            for start in root_candidates(pre, self.model, yaws, crouching)),
                           key=lambda r: r.score)  # fmt: skip
             # Standing and crouching are told apart only once each is finished: a crouch with the
             # arms out scores below a small standing body until its limbs are climbed again.
-            again = self._climb(lik, posture.state, passes=2)
+            again = self._climb(lik, posture.state, narrow)
             posture = again if again.score > posture.score else posture
-            posture = self._restart_limbs(lik, posture, self.params.init.limb_restarts)
+            posture = self._restart_limbs(lik, posture, self.params.init.limb_restarts, end_moves=False)
             if best is None or posture.score > best.score:
                 best, best_model = posture, self.model
         assert best is not None
@@ -384,7 +386,8 @@ class Tracker:
         return best
 
     def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int | None,
-                       prior_fn: Objective | None = None, limbs: list[int] | None = None) -> SearchResult:
+                       prior_fn: Objective | None = None, limbs: list[int] | None = None,
+                       end_moves: bool = True) -> SearchResult:
         """Climb each limb (or those of `limbs`, indices into RESTART_LIBRARY) from its `keep`
         best canonical poses (None: all), as `_climb_limb_poses` does.
 
@@ -405,7 +408,7 @@ class Tracker:
                 if prior_fn is not None:
                     scores = scores + prior_fn(cands)
                 poses = poses[np.argsort(-scores)[:keep]]
-            best = self._climb_limb_poses(lik, best, k, dofs, poses, prior_fn)
+            best = self._climb_limb_poses(lik, best, k, dofs, poses, prior_fn, end_moves)
         return best
 
     def _recover(self, lik: DepthLikelihood, best: SearchResult, prior_fn: Objective) -> SearchResult:
@@ -439,18 +442,20 @@ class Tracker:
         return descendants(root)
 
     def _climb_limb_poses(self, lik: DepthLikelihood, best: SearchResult, k: int, dofs: list[int],
-                          poses: np.ndarray, prior_fn: Objective | None) -> SearchResult:  # fmt: skip
+                          poses: np.ndarray, prior_fn: Objective | None,
+                          end_moves: bool = True) -> SearchResult:  # fmt: skip
         """Climb limb k (of RESTART_LIBRARY) one pass from each of `poses` (values of `dofs`),
         the rest of the body held; the best two more passes; kept if it beats `best`."""
         parts = self._limb_parts(k)
-        steps = search_steps([d for d, dof in enumerate(DOFS) if dof.part in parts])
+        steps = search_steps(BODY_CHAIN, [d for d, dof in enumerate(DOFS) if dof.part in parts])
         cands = with_limb_poses(best.state, dofs, poses)
-        climbed = [self._climb(lik, c, prior_fn, passes=1, steps=steps, limb_poses=False) for c in cands]
+        one, two = self._local(1, end_moves=end_moves), self._local(2, end_moves=end_moves)
+        climbed = [self._climb(lik, c, one, prior_fn, steps=steps) for c in cands]
         top = max(climbed, key=lambda r: r.score)
         spent = best.hypotheses + sum(r.hypotheses for r in climbed)
         if top.score <= best.score:
             return replace(best, hypotheses=spent)
-        again = self._climb(lik, top.state, prior_fn, passes=2, steps=steps, limb_poses=False)
+        again = self._climb(lik, top.state, two, prior_fn, steps=steps)
         won = again if again.score > top.score else top
         # The frame's climb as it was, one more entry for what this gained, and every pose tried.
         return SearchResult(won.state, won.score, [*best.pass_scores, won.score],
@@ -473,7 +478,8 @@ class Tracker:
                 shape = base.with_limbs(leg_factor=factor)
             previous_model = self.model
             self._set_shape(shape, lik)
-            r = self._climb(lik, best.state, passes=2, scale=0.5)
+            r = self._climb(lik, best.state, self._local(2, 0.5, self.params.search.limb_poses,
+                                                          end_moves=False))
             if r.score > best.score:
                 best, base = r, shape
             else:

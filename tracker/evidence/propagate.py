@@ -16,10 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracker.model.body import BodyModel
-from tracker.model.skeleton import DOFS, LOWER, PARENTS, PARTS, UPPER
+from tracker.model.skeleton import DOFS, LOWER, PARENTS, PARTS, TRUNK_PARTS, UPPER
 from tracker.params import EvidenceParams
 
-TRUNK_PARTS = frozenset({PARTS["pelvis"], PARTS["abdomen"], PARTS["chest"]})
 _PINNED_VAR = 1e-10  # prior variance of a joint held at its limit
 
 

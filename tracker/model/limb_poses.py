@@ -136,18 +136,19 @@ def with_limb_poses(state: np.ndarray, dofs: list[int], poses: np.ndarray) -> np
     return np.clip(out, LOWER, UPPER)
 
 
-def try_limb_poses(objective: Objective, state: np.ndarray, score: float) -> tuple[np.ndarray, float]:
-    """Swap in canonical limb poses (all limbs' in one batch), keep each limb's best if it
-    beats the current pose, and check the combination."""
+def try_limb_poses(objective: Objective, state: np.ndarray, score: float,
+                   library: Library) -> tuple[np.ndarray, float]:
+    """Swap in canonical limb poses of `library` (all limbs' in one batch), keep each limb's best
+    if it beats the current pose, and check the combination."""
     cands, owner = [], []
-    for k, (dofs, poses) in enumerate(LIMB_LIBRARY):
+    for k, (dofs, poses) in enumerate(library):
         cands.append(with_limb_poses(state, dofs, poses))
         owner += [k] * len(poses)
     all_c = np.concatenate(cands)
     s = objective(all_c)
     owner_arr = np.array(owner)
     combined, best, best_score, gains = state.copy(), state, score, 0
-    for k, (dofs, _) in enumerate(LIMB_LIBRARY):
+    for k, (dofs, _) in enumerate(library):
         rows = np.flatnonzero(owner_arr == k)
         j = rows[int(np.argmax(s[rows]))]
         if s[j] > score:

@@ -45,15 +45,6 @@ PARTS = {name: i for i, name in enumerate(PART_NAMES)}
 PARENTS: tuple[int, ...] = (-1, 0, 1, 2, 2, 4, 5, 6, 2, 8, 9, 10, 0, 12, 13, 0, 15, 16)
 
 
-def descendants(part: int) -> frozenset[int]:
-    """The part and every part below it in the chain: what moves when its joint turns."""
-    out = {part}
-    for b, parent in enumerate(PARENTS):  # parents come before their children
-        if parent in out:
-            out.add(b)
-    return frozenset(out)
-
-
 ARM_REST_ANGLE = np.deg2rad(45.0)  # below horizontal, in the rest pose
 # Body frame (x left, y up, z forward) -> camera frame (x right, y down, z forward) for a
 # subject standing upright facing a level camera.
@@ -152,6 +143,55 @@ DOF_NAMES: tuple[str, ...] = tuple(d.name for d in DOFS)
 N_DOF = len(DOFS)
 LOWER = np.array([d.lower for d in DOFS])
 UPPER = np.array([d.upper for d in DOFS])
+TRUNK_PARTS = frozenset({PARTS["pelvis"], PARTS["abdomen"], PARTS["chest"]})
+
+
+@dataclass(frozen=True, eq=False)
+class Chain:
+    """A kinematic chain as the search sees it: parts with their parents, the freedoms that move
+    them with their limits, and which parts form the trunk (the rest hang off it in branches).
+
+    The search takes one of these rather than the body's module constants, so it runs on any
+    chain (tests use a toy one). Parents come before their children.
+    """
+
+    part_names: tuple[str, ...]
+    parents: tuple[int, ...]
+    dofs: tuple[Dof, ...]
+    trunk: frozenset[int]
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.dofs)
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([d.lower for d in self.dofs])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([d.upper for d in self.dofs])
+
+    def descendants(self, part: int) -> frozenset[int]:
+        """The part and every part below it: what moves when its joint turns."""
+        out = {part}
+        for b, parent in enumerate(self.parents):
+            if parent in out:
+                out.add(b)
+        return frozenset(out)
+
+    def branch_of(self, part: int) -> str:
+        """The branch (limb) a part hangs in, named by its first part off the trunk; "trunk"
+        for the trunk's own parts."""
+        if part in self.trunk:
+            return "trunk"
+        while self.parents[part] not in self.trunk:
+            part = self.parents[part]
+        return self.part_names[part]
+
+
+BODY_CHAIN = Chain(PART_NAMES, PARENTS, DOFS, TRUNK_PARTS)
+descendants = BODY_CHAIN.descendants  # the body's parts below a part, for its many users
 
 
 def _factor_structure() -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:

@@ -14,8 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tracker.model.limb_poses import LIMB_LIBRARY, try_limb_poses
-from tracker.model.skeleton import DOFS, LOWER, PARENTS, PART_NAMES, UPPER, descendants
+from tracker.model.limb_poses import Library, try_limb_poses
+from tracker.model.skeleton import Chain
+from tracker.params import SearchParams
 
 Objective = Callable[[np.ndarray], np.ndarray]  # N x D states -> N scores (higher is better)
 # The same scores for N states that differ from a base state only in the parts named: lets a
@@ -23,20 +24,13 @@ Objective = Callable[[np.ndarray], np.ndarray]  # N x D states -> N scores (high
 MovingObjective = Callable[[np.ndarray, np.ndarray, frozenset[int]], np.ndarray]
 
 
-def moving_parts(directions: list[np.ndarray]) -> frozenset[int]:
+def moving_parts(chain: Chain, directions: list[np.ndarray]) -> frozenset[int]:
     """Parts whose pose changes when the state moves along any of these directions."""
     parts: set[int] = set()
     for direction in directions:
         for d in np.flatnonzero(direction):
-            parts |= descendants(DOFS[d].part)
+            parts |= chain.descendants(chain.dofs[d].part)
     return frozenset(parts)
-
-
-def _branch_of_part(part: int) -> str:
-    """The limb a part belongs to, or "trunk" for pelvis/abdomen/chest."""
-    while PARENTS[part] > 2:
-        part = PARENTS[part]
-    return "trunk" if part <= 2 else PART_NAMES[part]
 
 
 @dataclass(frozen=True)
@@ -47,26 +41,27 @@ class Move:
     direction: np.ndarray
 
 
-def _unit(d: int) -> np.ndarray:
-    v = np.zeros(len(DOFS))
+def _unit(n_dof: int, d: int) -> np.ndarray:
+    v = np.zeros(n_dof)
     v[d] = 1.0
     return v
 
 
-def search_steps(dofs: list[int] | None = None) -> list[list[Move]]:
-    """Moves grouped into steps: trunk ones alone, then the limbs' degrees of freedom side by
-    side, one per limb, from the shoulder or hip outward."""
-    dofs = list(range(len(DOFS))) if dofs is None else dofs
+def search_steps(chain: Chain, dofs: list[int] | None = None) -> list[list[Move]]:
+    """Moves grouped into steps: trunk ones alone, then the branches' degrees of freedom side by
+    side, one per branch, from where it leaves the trunk outward."""
+    n = chain.n_dof
+    dofs = list(range(n)) if dofs is None else dofs
     trunk: list[list[Move]] = []
     branches: dict[str, list[int]] = {}
     for d in dofs:
-        b = _branch_of_part(DOFS[d].part)
+        b = chain.branch_of(chain.dofs[d].part)
         if b != "trunk":
             branches.setdefault(b, []).append(d)
             continue
-        trunk.append([Move(d, _unit(d))])
+        trunk.append([Move(d, _unit(n, d))])
     depth = max((len(v) for v in branches.values()), default=0)
-    limbs = [[Move(v[r], _unit(v[r])) for v in branches.values() if r < len(v)] for r in range(depth)]
+    limbs = [[Move(v[r], _unit(n, v[r])) for v in branches.values() if r < len(v)] for r in range(depth)]
     return trunk + limbs
 
 
@@ -92,32 +87,27 @@ class SearchResult:
 def hill_climb(
     objective: Objective,
     start: np.ndarray,
+    chain: Chain,
+    params: SearchParams,
     *,
-    coarse_points: int,
-    coarse_rot: float,
-    coarse_trans: float,
-    fine_points: int,
-    fine_fraction: float,
-    max_passes: int,
-    min_gain: float,
-    max_hypotheses: int,
-    pass_shrink: float = 1.0,
-    limb_poses: bool = True,
+    limb_library: Library | None = None,
     steps: list[list[Move]] | None = None,
     moving_objective: MovingObjective | None = None,
     extra_steps: Callable[[np.ndarray], list[list[Move]]] | None = None,
 ) -> SearchResult:
-    """Maximise `objective` from `start` by coordinate-wise grid search, inside joint limits.
+    """Maximise `objective` from `start` by coordinate-wise grid search over `chain`'s freedoms,
+    inside their limits, with the grids, passes and budget of `params`.
 
-    Each pass after the first narrows the grids by `pass_shrink`, so later passes refine.
-    With `limb_poses`, canonical whole-limb poses are tried first (see tracker.model.limb_poses). Given a
-    `moving_objective`, each step's batch is scored with it (the same numbers, cheaper).
-    `extra_steps` gives, from the best state at the start of each pass, moves that depend on the
-    pose (see tracker.search.end_moves); they follow the fixed steps.
+    Each pass after the first narrows the grids by `params.pass_shrink`, so later passes refine.
+    With `params.limb_poses`, the canonical whole-limb poses of `limb_library` are tried first
+    (see tracker.model.limb_poses). Given a `moving_objective`, each step's batch is scored with it
+    (the same numbers, cheaper). `extra_steps` gives, from the best state at the start of each
+    pass, moves that depend on the pose (see tracker.search.end_moves); they follow the fixed steps.
     """
-    steps = search_steps() if steps is None else steps
-    half = np.array([coarse_trans if d.kind == "t" else coarse_rot for d in DOFS])
-    best = np.clip(start, LOWER, UPPER).astype(np.float64)
+    steps = search_steps(chain) if steps is None else steps
+    lower, upper = chain.lower, chain.upper
+    half = np.array([params.coarse_trans_m if d.kind == "t" else params.coarse_rot_rad for d in chain.dofs])
+    best = np.clip(start, lower, upper).astype(np.float64)
     best_score = float(objective(best[None])[0])
     result = SearchResult(best, best_score, [best_score], 1, [best[None]], [np.array([best_score])])
 
@@ -131,19 +121,20 @@ def hill_climb(
         result.tried_scores.append(s)
         return s
 
-    if limb_poses:
-        limbs = moving_parts([_unit(d) for dofs, _ in LIMB_LIBRARY for d in dofs])
-        best, best_score = try_limb_poses(lambda states: score(states, limbs), best, best_score)
-    step_parts = [moving_parts([m.direction for m in step]) for step in steps]
-    for n_pass in range(max_passes):
+    if params.limb_poses and limb_library:
+        limbs = moving_parts(chain, [_unit(chain.n_dof, d) for dofs, _ in limb_library for d in dofs])
+        best, best_score = try_limb_poses(lambda states: score(states, limbs), best, best_score, limb_library)
+    step_parts = [moving_parts(chain, [m.direction for m in step]) for step in steps]
+    points_and_scales = ((params.coarse_points, 1.0), (params.fine_points, params.fine_fraction))
+    for n_pass in range(params.max_passes):
         before = best_score
-        narrowing = pass_shrink**n_pass
+        narrowing = params.pass_shrink**n_pass
         extra = extra_steps(best) if extra_steps is not None else []
         pass_steps = list(zip(steps, step_parts, strict=True))
-        pass_steps += [(step, moving_parts([m.direction for m in step])) for step in extra]
+        pass_steps += [(step, moving_parts(chain, [m.direction for m in step])) for step in extra]
         for step, parts in pass_steps:
-            for points, scale in ((coarse_points, 1.0), (fine_points, fine_fraction)):
-                if points == 0 or result.hypotheses >= max_hypotheses:
+            for points, scale in points_and_scales:
+                if points == 0 or result.hypotheses >= params.max_hypotheses:
                     continue
                 offsets = np.linspace(-1.0, 1.0, points + (points % 2) + 1)
                 offsets = offsets[offsets != 0.0]
@@ -151,7 +142,7 @@ def hill_climb(
                 deltas = np.concatenate(
                     [np.outer(narrowing * scale * half[m.dof] * offsets, m.direction) for m in step]
                 )
-                cands = np.clip(best + deltas, LOWER, UPPER)
+                cands = np.clip(best + deltas, lower, upper)
                 s = score(cands, parts)
                 i = int(np.argmax(s))
                 combined, gains = best.copy(), 0
@@ -162,12 +153,12 @@ def hill_climb(
                 if s[i] > best_score:
                     best, best_score = cands[i].copy(), float(s[i])
                 if gains > 1:  # differs from the best only in this step's parts
-                    combined = np.clip(combined, LOWER, UPPER)
+                    combined = np.clip(combined, lower, upper)
                     c = float(score(combined[None], parts)[0])
                     if c > best_score:
                         best, best_score = combined, c
         result.pass_scores.append(best_score)
-        if best_score - before < min_gain or result.hypotheses >= max_hypotheses:
+        if best_score - before < params.min_gain or result.hypotheses >= params.max_hypotheses:
             break
     result.state, result.score = best, best_score
     return result
