@@ -136,7 +136,11 @@ class Tracker:
     # --- one frame ---------------------------------------------------------------------
 
     def step(self, frame: Frame) -> FrameResult:
-        """Track one frame."""
+        """Track one frame, in the paper's order: (1) preprocess (planes, the subject); (2) detect
+        heads, hands and feet; (3) search: the automatic start (`_start`), or predict with the
+        constant-velocity prior and climb from there (`_track`); (4) bring the detections the pose
+        does not explain into it (`_associate`); (5) judge the result: its likelihood apart from
+        the prior, the residual, lost or tracking, and the velocity carried to the next frame."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         pre = preprocess(frame, self.params.preprocess, previous=self.previous)
