@@ -60,7 +60,8 @@ def test_the_climb_finds_the_toy_chains_best_pose_inside_its_limits() -> None:
     assert np.all(every >= TOY.lower - 1e-12) and np.all(every <= TOY.upper + 1e-12)
     assert abs(result.state[3] - 0.2) < 1e-9  # held at its limit
     # The bounded optimum, from a gradient method started at the truth (b1 pulls the base along).
-    best = minimize(lambda s: -objective(s[None])[0], truth, bounds=list(zip(TOY.lower, TOY.upper, strict=True)))
+    bounds = list(zip(TOY.lower, TOY.upper, strict=True))
+    best = minimize(lambda s: -objective(s[None])[0], truth, bounds=bounds)
     np.testing.assert_allclose(result.state, best.x, atol=0.04)
     assert result.score > -best.fun - 0.05, (result.score, -best.fun)
     assert result.score > float(objective(start[None])[0]) + 10.0
