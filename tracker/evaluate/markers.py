@@ -42,7 +42,7 @@ def fit_marker_offsets(
     """Each marker's part (M,) (-1 when never seen with a pose in the fit window) and offset (M, 3).
 
     world: (T, B, 4, 4) part transforms, NaN where there is no estimate; markers: (T, M, 3),
-    NaN where unseen; ends: (B, 3) from tracker.model.body.bone_ends.
+    NaN where unseen; ends: (B, 3) from tracker.model.skeleton.bone_ends.
     """
     w, m = world[:fit_frames], markers[:fit_frames]
     rot, origin = w[..., :3, :3], w[..., :3, 3]  # (F, B, 3, 3), (F, B, 3)
