@@ -90,7 +90,7 @@ def measure_draw(server: viser.ViserServer, session: Session, passes: int,
     stored = session.store.items()
     for _ in range(passes):
         for s in stored:
-            frame = rec.frame(s.result.index)
+            frame = rec.frame(s.result.estimate.index)
             first = buffer.message_counter
             t0 = time.perf_counter()
             with server.atomic():

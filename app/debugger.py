@@ -268,7 +268,7 @@ class Debugger:
     def export_replay(self) -> Path:
         """A standalone HTML replay of the stored frames (the live view runs through them too)."""
         with self._lock:
-            frames = [s.result.index for s in self.session.store.items()] or [self.frame_index]
+            frames = [s.result.estimate.index for s in self.session.store.items()] or [self.frame_index]
             html = replay_html(self.server, lambda i: self._draw(i, replay=True), frames, 1.0 / self.fps)
             self._drawn = None
         self._wake.set()
@@ -352,7 +352,7 @@ class Debugger:
         recent = session.store.items()[-10:]
         tracker_fps = len(recent) / sum(s.seconds for s in recent) if recent else 0.0
         stored = session.store.get(self.frame_index)
-        hypotheses = "-" if stored is None else str(stored.result.n_hypotheses)
+        hypotheses = "-" if stored is None else str(stored.result.diagnostics.n_hypotheses)
         accepted = 0 if stored is None else sum(d.status == "accepted" for d in detections_of(stored.result))
         if session.error is not None:
             worker = f"⚠ {session.error}"

@@ -9,37 +9,26 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-import numpy as np
 import viser
 
 from app.session import ResultStore
 from tracker.io.export.csv import joints_csv as tracker_joints_csv
-from tracker.io.recording import JOINT_NAMES, Recording
+from tracker.io.recording import Recording
 from tracker.io.results import TrackResult, save_result
-from tracker.model.skeleton import N_DOF
 from tracker.params import TrackerParams
+from tracker.result import ResultWriter
 
 
 def track_result(store: ResultStore, recording: Recording, params: TrackerParams) -> TrackResult:
-    """The stored results as a TrackResult (the format `python -m tracker track` writes).
+    """The stored results as the result file `python -m tracker track` writes (one converter for
+    both: tracker.result.ResultWriter), so every exporter and the evaluator read it.
 
-    `params` is recorded as the session's current settings; frames tracked before a change used
-    older ones."""
-    n = len(recording)
-    joints = np.full((n, len(JOINT_NAMES), 3), np.nan, np.float32)
-    state = np.full((n, N_DOF), np.nan, np.float32)
-    loglik = np.full(n, np.nan, np.float32)
-    seconds = np.zeros(n)
-    hypotheses = np.zeros(n, np.int32)
-    status = np.full(n, "untracked", dtype="<U10")
-    for s in store.items():
-        r = s.result
-        joints[r.index], state[r.index], loglik[r.index] = r.joints, r.state, r.log_likelihood
-        seconds[r.index], hypotheses[r.index], status[r.index] = s.seconds, r.n_hypotheses, r.status
-    return TrackResult(
-        joints=joints, frame_seconds=seconds, state=state, log_likelihood=loglik,
-        params=params.to_json(), extras={"hypotheses": hypotheses, "status": status},
-    )  # fmt: skip
+    `params` is recorded as the session's current settings (its `smoothing` smooths the exported
+    joints); frames tracked before a change used older ones."""
+    writer = ResultWriter(len(recording), params, recording.timestamps)
+    for stored in store.items():
+        writer.add(stored.result, stored.seconds)
+    return writer.finish()
 
 
 def joints_csv(result: TrackResult, recording: Recording) -> str:

@@ -29,29 +29,31 @@ def frame_images(frame: Frame, stored: Stored | None) -> np.ndarray:
     measured = colours.depth_image(frame.depth, shape, 0.5, 5.0)
     rendered = np.zeros_like(measured)
     residual = np.zeros_like(measured)
-    if stored is not None and stored.result.rendered is not None:
-        r = stored.result
-        rendered = colours.depth_image(_resize_nearest(r.rendered, shape), shape, 0.5, 5.0)
-        if r.residual is not None:
+    d = None if stored is None else stored.result.diagnostics
+    if d is not None and d.rendered is not None:
+        rendered = colours.depth_image(_resize_nearest(d.rendered, shape), shape, 0.5, 5.0)
+        if d.residual is not None:
             truncation = stored.params.likelihood.truncation_m
-            residual = colours.residual_colours(_resize_nearest(r.residual, shape), truncation)
+            residual = colours.residual_colours(_resize_nearest(d.residual, shape), truncation)
     gap = np.full((shape[0], 2, 3), 255, np.uint8)
     return np.concatenate([measured, gap, rendered, gap, residual], axis=1)
 
 
 def series(store: ResultStore, gt: np.ndarray | None) -> dict[str, np.ndarray]:
-    """Per tracked frame: index, mean joint error (mm, NaN without ground truth), log-likelihood,
-    whether the automatic start ran, and stage times (ms), as the plots show them."""
+    """Per tracked frame: index, mean error of the shown joints (mm, NaN without ground truth),
+    log-likelihood, whether the automatic start ran, and stage times (ms), as the plots show them."""
     items = [s for s in store.items() if s.result.has_estimate]
-    out: dict[str, np.ndarray] = {"frame": np.array([s.result.index for s in items], np.float64)}
+    index = [s.result.estimate.index for s in items]
+    out: dict[str, np.ndarray] = {"frame": np.array(index, np.float64)}
     if gt is not None:
-        err = [np.nanmean(np.linalg.norm(s.result.joints - gt[s.result.index], axis=1)) * 1000.0
-               if np.isfinite(gt[s.result.index]).any() else np.nan for s in items]  # fmt: skip
+        err = [np.nanmean(np.linalg.norm(s.joints - gt[i], axis=1)) * 1000.0 if np.isfinite(gt[i]).any()
+               else np.nan for s, i in zip(items, index, strict=True)]  # fmt: skip
         out["error_mm"] = np.array(err, np.float64)
-    out["log_likelihood"] = np.array([s.result.log_likelihood for s in items], np.float64)
-    out["started"] = np.array([s.result.status == "started" for s in items], bool)
+    out["log_likelihood"] = np.array([s.result.estimate.log_likelihood for s in items], np.float64)
+    out["started"] = np.array([s.result.estimate.status == "started" for s in items], bool)
     for stage in STAGES:
-        out[stage] = np.array([s.result.timings.get(stage, 0.0) * 1000.0 for s in items], np.float64)
+        out[stage] = np.array([s.result.diagnostics.timings.get(stage, 0.0) * 1000.0 for s in items],
+                              np.float64)  # fmt: skip
     return out
 
 
@@ -98,7 +100,7 @@ class Panels:
 
     def show_frame(self, frame: Frame, stored: Stored | None, n_frames: int) -> None:
         """The images and frame line of the shown frame."""
-        status = "not tracked yet" if stored is None else stored.result.status
+        status = "not tracked yet" if stored is None else stored.result.estimate.status
         self.frame_text.content = f"**frame {frame.index}** of {n_frames} · t = {frame.time:.2f} s · {status}"
         self.images.image = frame_images(frame, stored)
 

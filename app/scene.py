@@ -11,7 +11,6 @@ from __future__ import annotations
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import trimesh
@@ -24,6 +23,7 @@ from tracker.io.recording import Frame, Intrinsics
 from tracker.model.body import BodyModel
 from tracker.model.shape import BodyShape
 from tracker.model.skin import SkinnedMesh
+from tracker.result import FrameResult
 
 # Bones of the contract's joint vocabulary, as index pairs, for drawing skeletons.
 BONES = np.array(
@@ -35,8 +35,7 @@ CAMERA_TO_VIEW = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 WORLD_WXYZ = (np.sqrt(0.5), -np.sqrt(0.5), 0.0, 0.0)
 
 LAYERS = (
-    "point cloud", "body mesh", "skeleton", "ground truth", "hypotheses", "detections",
-    "geodesic paths", "camera and floor",
+    "point cloud", "body mesh", "skeleton", "ground truth", "hypotheses", "detections", "camera and floor",
 )  # fmt: skip
 COLOUR_MODES = ("depth", "residual", "segmentation")
 
@@ -65,33 +64,15 @@ class Detection:
     position: np.ndarray  # (3,) camera frame, metres
     score: float
     status: str  # "accepted", "pruned", "rejected", "ignored" or "detected" (not judged)
-    path: np.ndarray | None  # (P, 3) geodesic path to it, when the detector gives one
 
 
-def detections_of(result: Any) -> list[Detection]:
-    """The detections a FrameResult carries, read tolerantly: any sequence of objects or dicts with
-    label, position and score (tracker.observe.detect.Detection has them), and optionally a status or
-    accepted/pruned flags and a path; none gives an empty list."""
-    out = []
-    # A tracker result's association outcomes carry each detection with its status.
-    judged = [(o.detection, o.status) for o in getattr(result, "evidence", None) or ()]
-    for d, judged_status in judged or [(d, None) for d in getattr(result, "detections", None) or ()]:
-        def get(key: str, d: Any = d) -> Any:
-            return d.get(key) if isinstance(d, Mapping) else getattr(d, key, None)
-
-        status, accepted = judged_status or get("status"), get("accepted")
-        if status is None:
-            status = ("accepted" if accepted else "pruned" if get("pruned") else
-                      "rejected" if accepted is False else "detected")  # fmt: skip
-        path = get("path")
-        out.append(Detection(
-            label=str(get("label") or get("kind") or "?"),
-            position=np.asarray(get("position"), np.float32).reshape(3),
-            score=float(get("score") or 0.0),
-            status=str(status),
-            path=None if path is None else np.asarray(path, np.float32).reshape(-1, 3),
-        ))  # fmt: skip
-    return out
+def detections_of(result: FrameResult) -> list[Detection]:
+    """A result's detections with what association made of each; "detected" for those it did not
+    judge (evidence off)."""
+    d = result.diagnostics
+    judged = [(o.detection, o.status) for o in d.outcomes] or [(det, "detected") for det in d.detections]
+    return [Detection(det.label, np.asarray(det.position, np.float32), float(det.score), status)
+            for det, status in judged]  # fmt: skip
 
 
 def to_view(points_camera: np.ndarray) -> np.ndarray:
@@ -176,7 +157,6 @@ class SceneLayers:
         self.meshes = meshes
         scene = server.scene
         self._models: dict[BodyShape, BodyModel] = {}
-        self._hyp_joints: dict[int, tuple[Stored, np.ndarray]] = {}
         self._visible: dict[str, bool] = {}
         self.world = scene.add_frame("/world", wxyz=WORLD_WXYZ, show_axes=False)
         self.cloud = scene.add_point_cloud(
@@ -205,9 +185,6 @@ class SceneLayers:
             "/world/detections", _SPHERE.vertices, _SPHERE.faces, _EMPTY_Q, _EMPTY_P, lod="off"
         )
         self._labels: list[viser.LabelHandle] = []
-        self.paths = scene.add_line_segments(
-            "/world/geodesic_paths", np.zeros((1, 2, 3)), (240, 240, 240), thickness=0.006, visible=False
-        )
         vfov = 2.0 * np.arctan2(intrinsics.height / 2.0, intrinsics.fy)
         self.frustum = scene.add_camera_frustum(
             "/world/camera", fov=float(vfov), aspect=intrinsics.width / intrinsics.height, scale=0.25,
@@ -237,31 +214,30 @@ class SceneLayers:
             self._draw_mesh(result, None if options.mesh_opacity >= 0.999 else options.mesh_opacity)
         self._show(self.mesh, estimate and on["body mesh"])
 
-        if estimate and on["skeleton"]:
-            conf = getattr(result, "joint_confidence", None)  # green trusted, red a guess
-            self._set_spheres(self.joints, result.joints, 0.03,
-                              (250, 250, 250) if conf is None else colours.confidence_colours(conf))
-            self.bones.points = skeleton_segments(result.joints).astype(np.float32)
+        if estimate and on["skeleton"]:  # the shown (smoothed) joints; green trusted, red a guess
+            self._set_spheres(self.joints, stored.joints, 0.03,
+                              colours.confidence_colours(result.estimate.joint_confidence))
+            self.bones.points = skeleton_segments(stored.joints).astype(np.float32)
         self._show(self.joints, estimate and on["skeleton"])
         self._show(self.bones, estimate and on["skeleton"])
 
         truth = frame.gt_joints is not None and bool(np.isfinite(frame.gt_joints).any())
         if truth and on["ground truth"]:
-            self._draw_truth(frame.gt_joints, result.joints if estimate else None)
+            self._draw_truth(frame.gt_joints, stored.joints if estimate else None)
         self._show(self.truth_joints, truth and on["ground truth"])
         self._show(self.truth_bones, truth and on["ground truth"])
 
         n_hyp = 0
         if estimate and on["hypotheses"]:
-            n_hyp = self._draw_hypotheses(stored, options.n_hypotheses)
+            n_hyp = self._draw_hypotheses(result, options.n_hypotheses)
         self._show(self.hypotheses, n_hyp > 0)
 
-        dets = detections_of(result) if result is not None else []
-        self._draw_detections(dets, on["detections"], on["geodesic paths"])
+        self._draw_detections(detections_of(result) if result is not None else [], on["detections"])
 
-        floor = None if result is None else result.preprocessed.floor_plane
+        pre = None if result is None else result.diagnostics.preprocessed
+        floor = None if pre is None else pre.floor_plane
         if floor is not None and on["camera and floor"]:
-            self._place_floor(floor, result.preprocessed.centroid)
+            self._place_floor(floor, pre.centroid)
         self._show(self.floor, floor is not None and on["camera and floor"])
         self._show(self.frustum, on["camera and floor"])
 
@@ -283,14 +259,14 @@ class SceneLayers:
         mask = depth > 0
         points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask]
         mode = options.colour_mode if result is not None else "depth"
-        if mode == "residual" and result.residual is not None:
-            res = result.residual
+        if mode == "residual" and result.diagnostics.residual is not None:
+            res = result.diagnostics.residual
             rows = (np.arange(frame.depth.shape[0]) * res.shape[0]) // frame.depth.shape[0]
             cols = (np.arange(frame.depth.shape[1]) * res.shape[1]) // frame.depth.shape[1]
             full = res[rows[:, None], cols[None, :]][::s, ::s]
             cols_rgb = colours.residual_colours(full[mask], stored.params.likelihood.truncation_m)
         elif mode == "segmentation":
-            cols_rgb = colours.label_colours(result.preprocessed.labels[::s, ::s][mask])
+            cols_rgb = colours.label_colours(result.diagnostics.preprocessed.labels[::s, ::s][mask])
         else:
             cols_rgb = colours.depth_colours(depth[mask], 0.5, 5.0)
         if len(points) == 0:
@@ -312,14 +288,15 @@ class SceneLayers:
         self._visible[handle.name] = visible
         return handle
 
-    def _draw_mesh(self, result: Any, opacity: float | None) -> None:
-        mesh, _ = self.meshes.get(result.shape)
-        if self._mesh_key != (result.shape, mesh.n_vertices):
+    def _draw_mesh(self, result: FrameResult, opacity: float | None) -> None:
+        """The display mesh skinned by the estimate's part transforms (its body, its pose)."""
+        shape, world = result.estimate.body_shape, result.estimate.part_transforms
+        mesh, _ = self.meshes.get(shape)
+        if self._mesh_key != (shape, mesh.n_vertices):
             self.mesh.remove()
-            self.mesh = self._add_mesh(result.shape, visible=True)
+            self.mesh = self._add_mesh(shape, visible=True)
         if self.mesh.opacity != opacity:
             self.mesh.opacity = opacity
-        world = result.part_transforms
         wxyz = matrices_to_wxyz(world[:, :3, :3])
         for bone, q, p in zip(self.mesh.bones, wxyz, world[:, :3, 3], strict=True):
             bone.wxyz = q
@@ -350,28 +327,16 @@ class SceneLayers:
         if ok.any():
             self.truth_bones.points = seg[ok].astype(np.float32)
 
-    def _hypothesis_joints(self, stored: Stored, k: int) -> np.ndarray:
-        """Joints of a result's best k hypotheses, posed once per result and kept: posing is
-        most of this layer's cost, and playback shows each stored frame many times."""
-        index = stored.result.index
-        cached = self._hyp_joints.get(index)
-        if cached is None or cached[0] is not stored or len(cached[1]) < k:
-            result = stored.result
-            n = max(k, min(len(result.hypotheses), 16))
-            cached = (stored, self._model(result.shape).joints(result.hypotheses[:n]))
-            self._hyp_joints[index] = cached
-        return cached[1][:k]
-
-    def _draw_hypotheses(self, stored: Stored, k: int) -> int:
-        """The best k hypotheses as capsule skeletons coloured by score, in one batched node."""
-        scores = stored.result.hypothesis_scores
-        k = min(k, len(stored.result.hypotheses))
+    def _draw_hypotheses(self, result: FrameResult, k: int) -> int:
+        """The best k hypotheses, as the tracker posed them, as capsule skeletons coloured by
+        score, in one batched node."""
+        hyp = result.diagnostics.hypotheses
+        k = min(k, len(hyp))
         if k == 0:
             return 0
-        joints = self._hypothesis_joints(stored, k)
-        seg = skeleton_segments(joints).reshape(-1, 2, 3)
+        seg = skeleton_segments(hyp.joints[:k]).reshape(-1, 2, 3)
         positions, wxyz, scales = capsule_instances(seg, 0.012)
-        per_hyp = colours.score_colours(scores[:k])
+        per_hyp = colours.score_colours(hyp.scores[:k])
         fade = np.linspace(1.0, 0.35, k, dtype=np.float32)  # best first: most opaque
         h = self.hypotheses
         h.batched_positions = positions.astype(np.float32)
@@ -381,7 +346,7 @@ class SceneLayers:
         h.batched_opacities = np.repeat(fade, len(BONES))
         return k
 
-    def _draw_detections(self, dets: list[Detection], show: bool, show_paths: bool) -> None:
+    def _draw_detections(self, dets: list[Detection], show: bool) -> None:
         """Spheres coloured by class; accepted big and opaque, pruned fainter, rejected faint and small."""
         size = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035, "ignored": 0.03}
         alpha = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25, "ignored": 0.15}
@@ -404,11 +369,6 @@ class SceneLayers:
                 label.text = f"{d.label} {d.score:.2f} {d.status}"
                 label.position = tuple(float(v) for v in d.position + np.float32([0, -0.08, 0]))
             self._show(label, i < len(dets) and show)
-        paths = [d.path for d in dets if d.path is not None and len(d.path) > 1]
-        if show_paths and paths:
-            segments = [np.stack([p[:-1], p[1:]], axis=1) for p in paths]
-            self.paths.points = np.concatenate(segments).astype(np.float32)
-        self._show(self.paths, show_paths and bool(paths))
 
     def _place_floor(self, plane: np.ndarray, near: np.ndarray | None) -> None:
         """Lay the grid in the floor plane, centred below the subject (or ahead of the camera)."""

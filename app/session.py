@@ -5,6 +5,10 @@ worker owns the Tracker (and with it the OpenGL context, which belongs to the th
 it), tracks frames in order and puts each FrameResult into a ResultStore. Playback only reads
 the store. Parameter changes reach the worker between two frames; "re-track from here" drops
 the stored results from a frame on and resumes from the stored result before it.
+
+The joints the page shows are the tracker's, smoothed causally as `smoothing` says (as they would
+be live), while the tracker goes on from its own raw estimate; an export smooths the raw joints
+the same way (tracker.result.ResultWriter).
 """
 
 from __future__ import annotations
@@ -16,20 +20,26 @@ import traceback
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+import numpy as np
+
 from tracker.io.recording import Recording
 from tracker.params import TrackerParams
-from tracker.tracker import FrameResult, Tracker
+from tracker.result import FrameResult
+from tracker.smoothing import JointSmoother
+from tracker.tracker import Tracker
 
 WORKER_NICENESS = 5
 
 
 @dataclass(frozen=True, eq=False)
 class Stored:
-    """A frame's result, the wall-clock seconds the tracker spent on it and the parameters used."""
+    """A frame's result, the wall-clock seconds the tracker spent on it, the parameters used and
+    the (16, 3) joints shown: the estimate's, smoothed causally by `params.smoothing`."""
 
     result: FrameResult
     seconds: float
     params: TrackerParams
+    joints: np.ndarray
 
 
 class ResultStore:
@@ -50,7 +60,7 @@ class ResultStore:
 
     def put(self, stored: Stored) -> None:
         with self._lock:
-            self._items[stored.result.index] = stored
+            self._items[stored.result.estimate.index] = stored
             self.version += 1
 
     def drop_from(self, index: int) -> None:
@@ -94,6 +104,7 @@ class Session:
         self._restart: int | None = None
         self._stop = False
         self._tracker: Tracker | None = None
+        self._smoother: JointSmoother | None = None  # the shown joints', with the tracker
         self.error: str | None = None
         self.busy_index: int | None = None  # the frame the worker is tracking now
         self._thread = threading.Thread(target=self._run, name="tracker-worker", daemon=True)
@@ -184,6 +195,7 @@ class Session:
                     return
                 if self._restart is not None:
                     self._next, self._restart = self._restart, None
+                    self._smoother = None
                     if self._tracker is not None:
                         self._tracker.close()
                         self._tracker = None
@@ -192,6 +204,8 @@ class Session:
                 self._tracker = self._resumed_tracker(index, params)
             elif self._tracker.params != params:
                 self._tracker.set_params(params)
+            if self._smoother is None or self._smoother.strength != params.smoothing:
+                self._smoother = self._resumed_smoother(index, params.smoothing)
             if index >= n:
                 continue
             self.busy_index = index
@@ -199,9 +213,10 @@ class Session:
             result = self._tracker.step(self.recording.frame(index))
             seconds = time.perf_counter() - t0
             self.busy_index = None
+            joints = self._smoother.update(result.estimate.joints, result.estimate.time)
             with self._cond:
                 if self._restart is None and not self._stop:
-                    self.store.put(Stored(result, seconds, params))
+                    self.store.put(Stored(result, seconds, params, joints))
                     self._next = index + 1
 
     def _resumed_tracker(self, index: int, params: TrackerParams) -> Tracker:
@@ -212,3 +227,12 @@ class Session:
             return Tracker(params)
         earlier = self.store.get(index - 2) if index > 1 else None
         return Tracker.resume(params, before.result, None if earlier is None else earlier.result)
+
+    def _resumed_smoother(self, index: int, strength: float) -> JointSmoother:
+        """A smoother that has seen the stored raw joints of the frames before `index`, as if it
+        had smoothed them at `strength` (a new strength applies from the next frame tracked)."""
+        smoother = JointSmoother(strength)
+        for stored in self.store.items():
+            if stored.result.estimate.index < index:
+                smoother.update(stored.result.estimate.joints, stored.result.estimate.time)
+        return smoother

@@ -53,7 +53,7 @@ def buffered_messages(server: viser.ViserServer) -> int:
 def soak(debugger: Debugger, frames: int, clients: list[ViewerClient], warmup: int,
          checkpoints: int = 10) -> dict:  # fmt: skip
     """Show `frames` frames in a row (cycling through the stored ones) and sample the memory."""
-    stored = [s.result.index for s in debugger.session.store.items()]
+    stored = [s.result.estimate.index for s in debugger.session.store.items()]
     server = debugger.server
     shown = 0
     samples: list[dict] = []

@@ -45,8 +45,8 @@ def main() -> None:
             result = tracker.step(rec.frame(i))
         tracker.close()
         frame = rec.frame(args.frames - 1)
-        panels = [colour_depth(frame.depth), colour_depth(result.rendered),
-                  colour_residual(result.residual, 0.1)]
+        panels = [colour_depth(frame.depth), colour_depth(result.diagnostics.rendered),
+                  colour_residual(result.diagnostics.residual, 0.1)]
         rows.append(np.hstack([cv2.resize(p, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
                                for p in panels]))
     out = REPO / "static" / "overview.png"

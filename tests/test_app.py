@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-import copy
+import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +18,15 @@ from app.debugger import Debugger
 from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
-from app.session import ResultStore, Session, Stored
+from app.session import ResultStore, Session
+from tracker.__main__ import main as tracker_main
+from tracker.evidence.association import DetectionOutcome
 from tracker.io.recording import load_recording, save_recording
 from tracker.io.results import load_result
+from tracker.model.body import BodyModel
+from tracker.observe.detect import Detection
 from tracker.params import TrackerParams
+from tracker.smoothing import smooth_joints
 
 REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 6  # the first frames of the bundled walk recording (with ground truth)
@@ -127,11 +133,12 @@ def test_parameters_load_from_json_and_reset(server, tmp_path: Path) -> None:
 
 def test_session_tracks_every_frame_in_the_background(tracked: Session) -> None:
     items = tracked.store.items()
-    assert [s.result.index for s in items] == list(range(N_FRAMES))
-    assert items[0].result.status == "started"
-    assert all(s.result.status == "tracking" for s in items[1:])
+    assert [s.result.estimate.index for s in items] == list(range(N_FRAMES))
+    assert items[0].result.estimate.status == "started"
+    assert all(s.result.estimate.status == "tracking" for s in items[1:])
     gt = tracked.recording.frame(3).gt_joints
-    assert np.nanmean(np.linalg.norm(items[3].result.joints - gt, axis=1)) < 0.25
+    assert np.nanmean(np.linalg.norm(items[3].result.estimate.joints - gt, axis=1)) < 0.25
+    assert all(np.array_equal(s.joints, s.result.estimate.joints) for s in items)  # smoothing 0: raw
 
 
 def test_retracking_resumes_from_the_stored_frame_with_new_parameters(tracked: Session) -> None:
@@ -147,8 +154,8 @@ def test_retracking_resumes_from_the_stored_frame_with_new_parameters(tracked: S
         after = session.store.items()
         assert all(a is b for a, b in zip(after[:3], before[:3], strict=True))  # kept as they were
         assert all(s.params.search.max_passes == 2 for s in after[3:]) and session.tracker_params() == new
-        assert after[3].result.status == "tracking"  # resumed from frame 2, not started afresh
-        assert np.linalg.norm(after[3].result.state[:3] - before[2].result.state[:3]) < 0.2
+        assert after[3].result.estimate.status == "tracking"  # resumed from frame 2, not started afresh
+        assert np.linalg.norm(after[3].result.estimate.state[:3] - before[2].result.estimate.state[:3]) < 0.2
     finally:
         session.close()
 
@@ -156,41 +163,44 @@ def test_retracking_resumes_from_the_stored_frame_with_new_parameters(tracked: S
 # --- layers, debugger, exports -------------------------------------------------------------
 
 
-def test_detections_are_read_from_what_a_result_carries(server, tracked: Session) -> None:
+def test_detections_are_drawn_with_what_association_made_of_them(server, tracked: Session) -> None:
     stored = tracked.store.get(2)
-    result = copy.copy(stored.result)
-
-    class Found:
-        label, score, status = "hand", 0.7, "pruned"
-        position = (0.3, 0.1, 3.0)
-        path = None
-
-    result.evidence = []  # detections not judged by association: read from `detections` alone
-    result.detections = [
-        {"label": "head", "position": [0.0, -0.6, 3.3], "score": 0.9, "accepted": True,
-         "path": [[0.0, 0.0, 3.3], [0.0, -0.3, 3.3], [0.0, -0.6, 3.3]]},
-        Found(),
-    ]  # fmt: skip
-    dets = detections_of(result)
-    assert [(d.label, d.status) for d in dets] == [("head", "accepted"), ("hand", "pruned")]
-    bare = {"label": "foot", "position": (0.0, 0.0, 3.0), "score": 1.0}  # as detection gives them
-    plain = detections_of(type("R", (), {"detections": [bare]}))
-    assert plain[0].status == "detected" and plain[0].path is None
+    d = stored.result.diagnostics
     real = detections_of(stored.result)  # the tracker's own, judged by association
-    assert real and {d.label for d in real} <= {"head", "hand", "foot"}
-    assert [d.status for d in real] == [o.status for o in stored.result.evidence]
-    assert {d.status for d in real} <= {"accepted", "rejected", "pruned", "ignored"}
+    assert real and {x.label for x in real} <= {"head", "hand", "foot"}
+    assert [x.status for x in real] == [o.status for o in d.outcomes]
+    assert {x.status for x in real} <= {"accepted", "rejected", "pruned", "ignored"}
+    head = Detection("head", (0.0, -0.6, 3.3), 0.9, (88, 20), (0.0, -1.0), 0.7)
+    hand = Detection("hand", (0.3, 0.1, 3.0), 0.7, (120, 70), (1.0, 0.0), 0.6)
+    unjudged = replace(stored.result, diagnostics=replace(d, outcomes=[], detections=[head, hand]))
+    assert [(x.label, x.status) for x in detections_of(unjudged)] == [("head", "detected"),
+                                                                      ("hand", "detected")]  # fmt: skip
+    outcomes = [DetectionOutcome(head, "accepted", "head", 0.05),
+                DetectionOutcome(hand, "pruned", "l_hand", 0.02)]  # fmt: skip
+    judged = replace(stored.result, diagnostics=replace(d, outcomes=outcomes, detections=[head, hand]))
     scene = SceneLayers(server, tracked.recording.intrinsics, MeshCache(fine=False))
     options = DrawOptions(visible={layer: True for layer in LAYERS})
-    scene.draw(tracked.recording.frame(2), Stored(result, stored.seconds, stored.params), options)
+    scene.draw(tracked.recording.frame(2), replace(stored, result=judged), options)
     assert scene.detections.visible and scene.detections.batched_positions.shape == (2, 3)
     assert tuple(scene.detections.batched_colors[0]) == colours.CLASS_COLOURS["head"]
     assert [label.text for label in scene._labels] == ["head 0.90 accepted", "hand 0.70 pruned"]
-    assert scene.paths.visible and scene.paths.points.shape == (2, 2, 3)
-    empty = copy.copy(stored.result)
-    empty.detections, empty.evidence = [], []
-    scene.draw(tracked.recording.frame(2), Stored(empty, stored.seconds, stored.params), options)
+    empty = replace(stored.result, diagnostics=replace(d, outcomes=[], detections=[]))
+    scene.draw(tracked.recording.frame(2), replace(stored, result=empty), options)
     assert not scene.detections.visible and not any(label.visible for label in scene._labels)
+
+
+def test_hypotheses_are_drawn_as_the_tracker_posed_them(server, tracked: Session) -> None:
+    stored = tracked.store.get(3)
+    hyp = stored.result.diagnostics.hypotheses
+    assert len(hyp) > 4 and hyp.joints.shape == (len(hyp), 16, 3)
+    assert np.all(np.diff(hyp.scores) <= 0)  # best first
+    body = BodyModel(stored.result.estimate.body_shape)
+    np.testing.assert_allclose(hyp.joints, body.joints(hyp.states), atol=1e-9)  # the poses the states name
+    scene = SceneLayers(server, tracked.recording.intrinsics, MeshCache(fine=False))
+    scene.draw(tracked.recording.frame(3), stored, DrawOptions(visible={layer: True for layer in LAYERS},
+                                                               n_hypotheses=4))  # fmt: skip
+    drawn = scene.hypotheses.batched_positions.reshape(4, 15, 3)  # capsule centres: bone midpoints
+    np.testing.assert_allclose(drawn[:, 0], (hyp.joints[:4, 0] + hyp.joints[:4, 1]) / 2, atol=1e-5)
 
 
 def test_debugger_steps_through_stored_frames(server, tracked: Session, tmp_path: Path) -> None:
@@ -219,7 +229,7 @@ def test_debugger_steps_through_stored_frames(server, tracked: Session, tmp_path
         assert debugger.session.wait_for(3, 60), debugger.session.error
         debugger.seek(1)
         assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 1)
-        assert debugger.session.store.get(1).result.status == "no_subject"
+        assert debugger.session.store.get(1).result.estimate.status == "no_subject"
         assert not debugger.scene.mesh.visible and not debugger.scene.hypotheses.visible
         assert debugger.scene.cloud.visible and len(debugger.scene.cloud.points) == 144 * 176
     finally:
@@ -232,9 +242,17 @@ def test_exports_have_one_row_per_frame(tracked: Session, tmp_path: Path) -> Non
         store.put(stored)
     csv_path, npz_path = write_tracks(store, tracked.recording, tracked.params, tmp_path, "tiny")
     result = load_result(npz_path)
-    assert len(result) == N_FRAMES and result.joint_names == tracked.store.get(0).result.joint_names
+    assert len(result) == N_FRAMES and result.joint_names == tracked.store.get(0).result.estimate.joint_names
     assert np.isfinite(result.joints[:-1]).all() and np.isnan(result.joints[-1]).all()
     assert list(result.extras["status"]) == ["started"] + ["tracking"] * 4 + ["untracked"]
+    first = tracked.store.get(0).result
+    confidence = result.extras["joint_confidence"]
+    np.testing.assert_allclose(confidence[0], first.estimate.joint_confidence, atol=1e-6)
+    assert (confidence[-1] == 0).all() and result.extras["hypotheses"][-1] == 0
+    assert result.extras["hypotheses"][0] == first.diagnostics.n_hypotheses
+    assert str(result.extras["body_shape"]) == tracked.store.get(4).result.estimate.body_shape.to_json()
+    assert result.extras["seconds_search"][1] == tracked.store.get(1).result.diagnostics.timings["search"]
+    assert "joints_raw" not in result.extras  # smoothing 0: the joints are the tracker's own
     assert TrackerParams.from_json(result.params) == tracked.params
     lines = csv_path.read_text().splitlines()
     assert len(lines) == N_FRAMES + 1 and lines[0].startswith("frame,time_s,status,head_x,head_y,head_z")
@@ -244,6 +262,56 @@ def test_exports_have_one_row_per_frame(tracked: Session, tmp_path: Path) -> Non
     assert joints_csv(track_result(store, tracked.recording, tracked.params), tracked.recording) == "\n".join(
         lines
     ) + "\n"
+
+
+def test_an_export_goes_through_the_exporters_and_the_marker_evaluation(
+    tracked: Session, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rec = tracked.recording
+    _, npz = write_tracks(tracked.store, rec, tracked.params, tmp_path, "walk6")
+    for fmt, name in (("bvh", "walk6.bvh"), ("gltf", "walk6.glb"), ("csv", "walk6.csv")):
+        out = tmp_path / name
+        assert tracker_main(["export", str(npz), "--format", fmt, "--recording", str(rec.path),
+                             "--out", str(out)]) == 0, capsys.readouterr().err  # fmt: skip
+        assert f"wrote {out}" in capsys.readouterr().out
+    bvh = (tmp_path / "walk6.bvh").read_text()
+    assert bvh.startswith("HIERARCHY") and f"Frames: {N_FRAMES}" in bvh
+    assert (tmp_path / "walk6.glb").read_bytes()[:4] == b"glTF"
+    assert len((tmp_path / "walk6.csv").read_text().splitlines()) == N_FRAMES + 1
+
+    # Markers on the skin as a marker dataset has them: here the true head, wrists, knees, ankles.
+    gt = np.stack([rec.frame(i).gt_joints for i in range(N_FRAMES)])[:, [0, 6, 9, 11, 12, 14, 15]]
+    with_markers = tmp_path / "walk6_markers.npz"
+    markers = {"gt_markers": gt.astype(np.float32), "gt_marker_ids": np.arange(7, dtype=np.int32)}
+    save_recording(with_markers, rec.depth, rec.intrinsics, rec.timestamps, rec.meta, extras=markers)
+    assert tracker_main(["evaluate", str(npz), str(with_markers), "--markers", "--fit-frames", "3",
+                         "--json"]) == 0, capsys.readouterr().err  # fmt: skip
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["frames"] == N_FRAMES - 3 and metrics["missing"] == 0
+    assert metrics["mean_error_mm"] < 100 and metrics["p_at_10cm"] > 0.7, metrics
+
+
+def test_smoothing_smooths_the_shown_and_exported_joints_not_the_tracker(tracked: Session,
+                                                                         tmp_path: Path) -> None:  # fmt: skip
+    """Frames 0-2 taken as tracked, 3-5 tracked again with smoothing on: the page shows the joints
+    smoothed causally, the export smooths the raw ones the same way, the tracker keeps its own."""
+    params = tracked.params.replace_path("smoothing", 0.8)
+    session = Session(tracked.recording, params, results=tracked.store.items()[:3])
+    try:
+        assert session.wait_for(N_FRAMES, 300), session.error
+        _, npz = write_tracks(session.store, tracked.recording, params, tmp_path, "smooth")
+    finally:
+        session.close()
+    result = load_result(npz)
+    items = session.store.items()
+    raw = np.stack([s.result.estimate.joints for s in items]).astype(np.float32)
+    np.testing.assert_array_equal(result.extras["joints_raw"], raw)
+    expected = smooth_joints(raw, tracked.recording.timestamps, 0.8).astype(np.float32)
+    np.testing.assert_array_equal(result.joints, expected)
+    assert np.abs(result.joints[3:] - raw[3:]).max() > 1e-3  # the filter did something
+    shown = np.stack([s.joints for s in items[3:]])  # what the page drew for the frames it tracked
+    np.testing.assert_allclose(shown, result.joints[3:], atol=1e-6)
+    assert TrackerParams.from_json(result.params).smoothing == 0.8
 
 
 def test_colour_maps_show_the_sign_of_the_residual() -> None:

@@ -83,7 +83,7 @@ def test_an_automatic_start_finds_an_arm_held_forward_with_the_forearm_up(tmp_pa
         params = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": restarts},
                                           "evidence": {"use": False}})  # fmt: skip
         tracker = Tracker(params)
-        errors[restarts] = np.linalg.norm(tracker.step(frame).joints - gt, axis=1)
+        errors[restarts] = np.linalg.norm(tracker.step(frame).estimate.joints - gt, axis=1)
         tracker.close()
     wrist = JOINT_NAMES.index("right_wrist")
     elbow = JOINT_NAMES.index("right_elbow")
@@ -107,7 +107,7 @@ def track_without_start_restarts(path: Path, search: dict,
     tracker = Tracker(params)
     joints = []
     for i in range(len(recording)):
-        joints.append(tracker.step(recording.frame(i)).joints)
+        joints.append(tracker.step(recording.frame(i)).estimate.joints)
         if velocities is not None:
             velocities.append(tracker.velocity.copy())
     tracker.close()

@@ -1,10 +1,14 @@
 """The parameter tree: JSON round trip, partial files, and one clear error per mistake."""
 
 import dataclasses
+import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from tracker.params import TrackerParams
+from tracker.io.results import TrackResult, load_result, save_result
+from tracker.params import InitParams, TrackerParams
 
 
 def test_round_trip_and_partial_json() -> None:
@@ -51,3 +55,17 @@ def test_json_that_would_crash_the_decoder_is_one_clear_error() -> None:
     for text in ("[" * 100_000, "1" * 5000):
         with pytest.raises(ValueError, match="parameters are not valid JSON"):
             TrackerParams.from_json(text)
+
+
+def test_a_removed_parameter_is_refused_with_why_and_old_results_still_load(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"init.fit_frames was removed \(nothing read it.*delete it"):
+        TrackerParams.from_json('{"init": {"fit_frames": 3}}')
+    assert {f.name for f in dataclasses.fields(InitParams)}.isdisjoint({"fit_frames"})
+    old = json.loads(TrackerParams().to_json())
+    old["init"]["fit_frames"] = 3  # as results written before the removal record them
+    path = tmp_path / "old.npz"
+    result = TrackResult(joints=np.zeros((2, 16, 3)), frame_seconds=np.zeros(2), state=np.zeros((2, 45)),
+                         log_likelihood=np.zeros(2), params=json.dumps(old))  # fmt: skip
+    save_result(path, result)
+    assert json.loads(load_result(path).params)["init"]["fit_frames"] == 3
+

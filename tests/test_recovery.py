@@ -92,7 +92,7 @@ def test_the_recovery_works_on_a_half_resolution_likelihood(tmp_path: Path) -> N
                                       "likelihood": {"downsample": 2},
                                       "evidence": {"use": False}})  # fmt: skip
     tracker = Tracker(params)
-    errors = [np.linalg.norm(tracker.step(recording.frame(i)).joints - gt, axis=1) for i in range(2)]
+    errors = [np.linalg.norm(tracker.step(recording.frame(i)).estimate.joints - gt, axis=1) for i in range(2)]
     tracker.close()
     wrist = JOINT_NAMES.index("right_wrist")
     assert max(e[wrist] for e in errors) < 0.1

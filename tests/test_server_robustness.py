@@ -197,7 +197,7 @@ def test_switching_recordings_while_tracking(server, short_recordings: dict[str,
         assert debugger.recording is walk and debugger.frame_slider.max == N_FRAMES - 1
         assert debugger.session.wait_for(N_FRAMES, 300), debugger.session.error
         assert wait_until(lambda: worker_threads() == workers_before + 1, 120)  # replaced ones ended
-        assert [s.result.index for s in debugger.session.store.items()] == list(range(N_FRAMES))
+        assert [s.result.estimate.index for s in debugger.session.store.items()] == list(range(N_FRAMES))
     finally:
         debugger.close()
     assert "Traceback" not in capfd.readouterr().err
@@ -251,4 +251,5 @@ def test_every_parameter_extreme_tracks_without_an_error(server, tracked: Sessio
             results = [tracker.step(frame) for frame in frames]
         finally:
             tracker.close()
-        assert all(np.isfinite(r.joints).all() or r.status == "no_subject" for r in results), (path, value)
+        assert all(np.isfinite(r.estimate.joints).all() or r.estimate.status == "no_subject"
+                   for r in results), (path, value)

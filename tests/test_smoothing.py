@@ -1,14 +1,16 @@
 """Output smoothing: one-euro filter, causal, no lag on fast motion, written by track."""
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 
 import tracker.track as track
 from tracker.bench.quality import delay_frames
 from tracker.io.recording import Intrinsics, Recording
+from tracker.model.shape import BodyShape
+from tracker.model.skeleton import N_DOF
+from tracker.observe.preprocess import Preprocessed
 from tracker.params import TrackerParams
+from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult
 from tracker.smoothing import JointSmoother, smooth_joints
 
 FPS = 25.0
@@ -78,11 +80,16 @@ def test_track_writes_smoothed_joints_raw_joints_and_confidence(monkeypatch: pyt
     raw = _noisy_still(n).astype(np.float32)
     conf = np.linspace(0.0, 1.0, 16)
 
+    blank = np.zeros((4, 4))
+    nothing = Preprocessed(blank > 0, None, (), blank.astype(np.uint8), blank > 0, blank.astype(np.float32),
+                           np.zeros((0, 3), np.float32), {})  # fmt: skip
+
     def fake_frames(recording, params):
         for i in range(n):
-            yield SimpleNamespace(joints=raw[i], state=np.zeros(45), log_likelihood=0.0, n_hypotheses=1,
-                                  status="tracking", timings={}, evidence=[], has_estimate=False,
-                                  joint_confidence=conf), 0.01  # fmt: skip
+            estimate = Estimate(i, i / FPS, "tracking", np.zeros(N_DOF), raw[i], conf, BodyShape(), 0.0, 0.0,
+                                None)  # fmt: skip
+            diagnostics = Diagnostics(NO_HYPOTHESES, 1, [], [], [], None, None, None, 0.0, 0.0, nothing)
+            yield FrameResult(estimate, diagnostics), 0.01
 
     monkeypatch.setattr(track, "track_frames", fake_frames)
     rec = Recording(depth=np.zeros((n, 4, 4), np.uint16), intrinsics=Intrinsics(4.0, 4.0, 1.5, 1.5, 4, 4),

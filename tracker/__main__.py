@@ -50,7 +50,7 @@ def _cmd_track(args: argparse.Namespace) -> None:
     with tqdm(total=len(rec), unit="frame", disable=args.quiet or None, file=sys.stderr) as bar:
 
         def progress(result, seconds: float) -> None:
-            bar.set_postfix(status=result.status, hyp=result.n_hypotheses, refresh=False)
+            bar.set_postfix(status=result.estimate.status, hyp=result.diagnostics.n_hypotheses, refresh=False)
             bar.update(1)
 
         if setup is not None and setup.quarter_turns:

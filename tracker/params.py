@@ -2,6 +2,11 @@
 
 The command line reads it from JSON, the web app builds its controls from the field metadata,
 and every result records it. Adding a parameter is one `param(...)` line in one group.
+
+A name the tree does not know is an error, not ignored: a typo must not leave a setting at its
+default unnoticed. A parameter that has been removed is refused the same way, with a sentence
+saying why (REMOVED), so an old JSON file fails once, clearly; delete the name from it. Result
+files keep their parameters as JSON text that loading does not parse, so old results still load.
 """
 
 from __future__ import annotations
@@ -110,7 +115,6 @@ class InitParams:
     """Automatic start and recovery. Assumes a person standing roughly upright, facing the
     camera within about 45 degrees, or crouching, in the first frames."""
 
-    fit_frames: int = param(3, 1, 20, "frames", "frames used to fit the body size at the start")
     fit_body: bool = param(True, help="fit overall size and limb lengths at the start")
     limb_restarts: int = param(32, 0, 32, "poses", "canonical poses per limb climbed again at a start")
     lost_fraction: float = param(0.4, 0.05, 1.0, "", "share of pixels unexplained that counts as lost")
@@ -184,9 +188,19 @@ class TrackerParams:
         return TrackerParams.from_dict(data)
 
 
+REMOVED: dict[str, str] = {
+    "init.fit_frames": "nothing read it: the automatic start fits the body on the frame it starts on",
+}
+"""Parameters that no longer exist, by path, and why."""
+
+
 def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
+    for name in sorted(set(data) - names):
+        if f"{prefix}{name}" in REMOVED:
+            raise ValueError(f"parameter {prefix}{name} was removed ({REMOVED[prefix + name]}); "
+                             "delete it from the parameters")
     unknown = sorted(set(data) - names)
     if unknown:
         raise ValueError(f"unknown parameter {prefix}{unknown[0]!r}; known: {', '.join(sorted(names))}")

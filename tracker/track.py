@@ -12,14 +12,10 @@ import numpy as np
 from tracker.io.export.csv import joints_csv
 from tracker.io.recording import Recording
 from tracker.io.results import TrackResult
-from tracker.model.shape import BodyShape
-from tracker.model.skeleton import N_DOF
 from tracker.observe.camera_setup import CameraSetup, turn_matrix, turned_recording
 from tracker.params import TrackerParams
-from tracker.smoothing import smooth_joints
-from tracker.tracker import FrameResult, Tracker
-
-STAGES = ("preprocess", "detect", "search", "evidence", "finish")  # FrameResult.timings keys kept per frame
+from tracker.result import FrameResult, ResultWriter
+from tracker.tracker import Tracker
 
 
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
@@ -42,50 +38,17 @@ def track_recording(
     """Track every frame; a frame without an estimate gets NaN rows, never an exception.
 
     With `params.smoothing` > 0 the result's `joints` are the causally smoothed ones and the
-    tracker's own estimates are kept as `joints_raw`; FrameResult.joints are always raw.
+    tracker's own estimates are kept as `joints_raw` (see ResultWriter); the FrameResults'
+    joints are always raw.
     """
-    n = len(recording)
-    joints = np.full((n, 16, 3), np.nan, np.float32)
-    state = np.full((n, N_DOF), np.nan, np.float32)
-    loglik = np.full(n, np.nan, np.float32)
-    confidence = np.zeros((n, 16), np.float32)
-    seconds = np.zeros(n)
-    hypotheses = np.zeros(n, np.int32)
-    status = np.empty(n, dtype="<U10")
-    stages = {k: np.zeros(n) for k in STAGES}
-    judged = {k: np.zeros(n, np.int16) for k in ("accepted", "rejected", "pruned")}
-    shape = None
-    for i, (r, dt) in enumerate(track_frames(recording, params)):
-        joints[i], state[i], loglik[i], seconds[i] = r.joints, r.state, r.log_likelihood, dt
-        confidence[i] = r.joint_confidence
-        hypotheses[i], status[i] = r.n_hypotheses, r.status
-        for k in STAGES:
-            stages[k][i] = r.timings.get(k, 0.0)
-        for outcome in r.evidence:
-            if outcome.status in judged:
-                judged[outcome.status][i] += 1
-        if r.has_estimate:
-            shape = r.shape
+    writer = ResultWriter(len(recording), params, recording.timestamps)
+    for r, dt in track_frames(recording, params):
+        writer.add(r, dt)
         if on_frame is not None:
             on_frame(r, dt)
-    # The body the estimates were made with (the automatic start fits it), for exporters that
-    # rebuild the skeleton; the default body when the tracker never had an estimate.
-    body = (shape or BodyShape()).to_json()
-    smoothed: dict[str, np.ndarray] = {}
-    if params.smoothing > 0:
-        smoothed = {"joints_raw": joints}
-        joints = smooth_joints(joints, recording.timestamps, params.smoothing).astype(np.float32)
-    return TrackResult(
-        joints=joints,
-        frame_seconds=seconds,
-        state=state,
-        log_likelihood=loglik,
-        params=params.to_json(),
-        extras={"hypotheses": hypotheses, "status": status, "body_shape": np.array(body),
-                "joint_confidence": confidence, **smoothed,
-                **{f"seconds_{k}": v for k, v in stages.items()},
-                **{f"detections_{k}": v for k, v in judged.items()}},
-    )
+    return writer.finish()
+
+
 def track_with_setup(rec: Recording, params: TrackerParams, setup: CameraSetup,
                      on_frame: Callable[[FrameResult, float], None] | None = None) -> TrackResult:
     """Track `rec` as an upright camera would see it: the images turned back by the set-up's

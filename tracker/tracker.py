@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
-from tracker.evidence.association import Association, DetectionOutcome, associate
+from tracker.evidence.association import Association, associate
 from tracker.evidence.confidence import joint_confidence
 from tracker.evidence.propagate import TRUNK_PARTS, Anchor, chain_dofs
-from tracker.io.recording import JOINT_NAMES, Frame
+from tracker.io.recording import Frame
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.model.body import BodyModel
 from tracker.model.limb_poses import RESTART_LIBRARY, with_limb_poses
@@ -29,49 +29,12 @@ from tracker.model.skin import skin_vertices
 from tracker.observe.detect import Detection, DetectorError, detect_frame
 from tracker.observe.preprocess import Preprocessed, hiding_surfaces, preprocess
 from tracker.params import EvidenceParams, TrackerParams
+from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult, Hypotheses
 from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.search.end_moves import end_steps, held_root_steps
 from tracker.search.prior import log_prior, predict, wrap_yaw
 from tracker.search.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
 from tracker.search.start import height_scale, root_candidates
-
-
-@dataclass
-class FrameResult:
-    """Everything the tracker did on one frame; what the app draws and the evaluator reads.
-
-    Poses are camera-frame, metres. `status` is "tracking", "started" (automatic start ran),
-    "lost" (estimate kept but the fit is poor) or "no_subject" (no estimate: NaN joints).
-    """
-
-    index: int
-    time: float
-    status: str
-    state: np.ndarray  # (D,), NaN without an estimate
-    joints: np.ndarray  # (16, 3)
-    vertices: np.ndarray | None  # (V, 3) tracking mesh, skinned
-    part_transforms: np.ndarray | None  # (B, 4, 4) world transforms, for skinned display
-    shape: BodyShape
-    log_likelihood: float
-    log_prior: float
-    mean_pixel_error: float  # metres per subject pixel
-    unexplained: float  # share of body-or-subject pixels off by the truncation or more
-    hypotheses: np.ndarray  # (K, D) best hypotheses tried, best first
-    hypothesis_scores: np.ndarray  # (K,) their objective values
-    n_hypotheses: int
-    pass_scores: list[float]
-    rendered: np.ndarray | None  # (H, W) best pose's depth, metres
-    residual: np.ndarray | None  # (H, W) see DepthLikelihood.residual
-    preprocessed: Preprocessed
-    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
-    detections: list[Detection] = field(default_factory=list)  # head/hand/foot, best first
-    evidence: list[DetectionOutcome] = field(default_factory=list)  # what association made of them
-    joint_names: tuple[str, ...] = JOINT_NAMES
-    joint_confidence: np.ndarray = field(default_factory=lambda: np.zeros(16))  # (16,) 0..1
-
-    @property
-    def has_estimate(self) -> bool:
-        return bool(np.isfinite(self.state).all())
 
 
 def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
@@ -101,12 +64,12 @@ class Tracker:
     def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
         """A tracker that carries on after `last` (and `before` it, for the velocity) as if it had
         tracked them: its pose, velocity, body and the preprocessing of the last frame."""
-        tracker = cls(params, shape=last.shape)
-        tracker.previous = last.preprocessed
+        tracker = cls(params, shape=last.estimate.body_shape)
+        tracker.previous = last.diagnostics.preprocessed
         if last.has_estimate:
-            tracker.state = last.state.copy()
+            tracker.state = last.estimate.state.copy()
             if before is not None and before.has_estimate:
-                tracker.velocity = wrap_yaw(last.state - before.state)
+                tracker.velocity = wrap_yaw(last.estimate.state - before.estimate.state)
         return tracker
 
     def set_params(self, params: TrackerParams) -> None:
@@ -201,34 +164,22 @@ class Tracker:
             self.lost_count = 0
         world = self.model.world_transforms(best[None])[0]
         hyp, scores = result.best_tried(self.params.search.keep_best)
+        confidence = joint_confidence(self.model.tracking_mesh, vertices, rendered, residual,
+                                      frame.intrinsics, assoc.outcomes, status == "lost")
+        estimate = Estimate(
+            index=frame.index, time=frame.time, status=status, state=best.copy(),
+            joints=self.model.joints(best[None], world[None])[0], joint_confidence=confidence,
+            body_shape=self.model.shape, log_likelihood=loglik, log_prior=lp, part_transforms=world,
+        )  # fmt: skip
+        hypotheses = Hypotheses(hyp, scores, self.model.joints(hyp))
         timings["finish"] = time.perf_counter() - t2
         timings["total"] = time.perf_counter() - t0
-        return FrameResult(
-            index=frame.index,
-            time=frame.time,
-            status=status,
-            state=best.copy(),
-            joints=self.model.joints(best[None], world[None])[0],
-            vertices=vertices,
-            part_transforms=world,
-            shape=self.model.shape,
-            log_likelihood=loglik,
-            log_prior=lp,
-            mean_pixel_error=mean_err,
-            unexplained=unexplained,
-            hypotheses=hyp,
-            hypothesis_scores=scores,
-            n_hypotheses=result.hypotheses + assoc.hypotheses,
-            pass_scores=result.pass_scores,
-            rendered=rendered,
-            residual=residual,
-            preprocessed=pre,
-            timings=timings,
-            detections=detections,
-            evidence=assoc.outcomes,
-            joint_confidence=joint_confidence(self.model.tracking_mesh, vertices, rendered, residual,
-                                              frame.intrinsics, assoc.outcomes, status == "lost"),
-        )
+        return FrameResult(estimate, Diagnostics(
+            hypotheses=hypotheses, n_hypotheses=result.hypotheses + assoc.hypotheses,
+            pass_scores=result.pass_scores, detections=detections, outcomes=assoc.outcomes,
+            rendered=rendered, residual=residual, vertices=vertices, mean_pixel_error=mean_err,
+            unexplained=unexplained, preprocessed=pre, timings=timings,
+        ))  # fmt: skip
 
     # --- parts ------------------------------------------------------------------------
 
@@ -487,12 +438,13 @@ class Tracker:
 
     def _empty(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> FrameResult:
         timings["total"] = sum(timings.values())
-        nan = np.full(N_DOF, np.nan)
-        return FrameResult(
-            index=frame.index, time=frame.time, status="no_subject", state=nan,
-            joints=np.full((16, 3), np.nan), vertices=None, part_transforms=None,
-            shape=self.model.shape, log_likelihood=float("nan"), log_prior=float("nan"),
-            mean_pixel_error=float("nan"), unexplained=float("nan"), hypotheses=np.zeros((0, N_DOF)),
-            hypothesis_scores=np.zeros(0), n_hypotheses=0, pass_scores=[], rendered=None,
-            residual=None, preprocessed=pre, timings=timings,
-        )
+        estimate = Estimate(
+            index=frame.index, time=frame.time, status="no_subject", state=np.full(N_DOF, np.nan),
+            joints=np.full((16, 3), np.nan), joint_confidence=np.zeros(16), body_shape=self.model.shape,
+            log_likelihood=float("nan"), log_prior=float("nan"), part_transforms=None,
+        )  # fmt: skip
+        return FrameResult(estimate, Diagnostics(
+            hypotheses=NO_HYPOTHESES, n_hypotheses=0, pass_scores=[], detections=[], outcomes=[],
+            rendered=None, residual=None, vertices=None, mean_pixel_error=float("nan"),
+            unexplained=float("nan"), preprocessed=pre, timings=timings,
+        ))  # fmt: skip

@@ -23,8 +23,9 @@ from tracker.io.recording import Frame, Recording
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.observe.detect import Detection
 from tracker.params import EvidenceParams, TrackerParams
+from tracker.result import FrameResult
 from tracker.search.climb import Objective, SearchResult
-from tracker.tracker import FrameResult, Tracker
+from tracker.tracker import Tracker
 
 # The changes tried by tracking runs over the eleven benchmark recordings (README, "Model-based
 # against combined"), each of which those runs found worse than the default.

@@ -29,13 +29,13 @@ def call_pattern(recording: Recording, params: TrackerParams) -> dict:
             before = (was.calls, was.evaluated) if was is not None else (0, 0)
             result = tracker.step(frame)
             lik = tracker.likelihood.depth
-            if lik is None or result.status in ("started", "no_subject"):
+            if lik is None or result.estimate.status in ("started", "no_subject"):
                 continue
             if lik is not was:  # made anew this frame: its counts are this frame's
                 before = (0, 0)
             calls.append(lik.calls - before[0])
             hypotheses.append(lik.evaluated - before[1])
-            seconds.append(result.timings["search"])
+            seconds.append(result.diagnostics.timings["search"])
     finally:
         tracker.close()
     if not calls:

@@ -124,13 +124,14 @@ def tracked(rec: Recording, params: TrackerParams, cache: Path, name: str) -> di
            "size": np.array([rec.intrinsics.width, rec.intrinsics.height])}  # fmt: skip
     vertices: list[np.ndarray] = []
     for i, (r, dt) in enumerate(track_frames(rec, params)):
-        out["joints"][i], out["state"][i], out["confidence"][i] = r.joints, r.state, r.joint_confidence
-        out["status"][i], out["shape"][i], out["seconds"][i] = r.status, r.shape.to_json(), dt
-        vertices.append(np.zeros((0, 3), np.float32) if r.vertices is None else r.vertices)
+        e, d = r.estimate, r.diagnostics
+        out["joints"][i], out["state"][i], out["confidence"][i] = e.joints, e.state, e.joint_confidence
+        out["status"][i], out["shape"][i], out["seconds"][i] = e.status, e.body_shape.to_json(), dt
+        vertices.append(np.zeros((0, 3), np.float32) if d.vertices is None else d.vertices)
         if r.has_estimate:
-            out["rendered"][i], out["residual"][i] = r.rendered, r.residual
-            out["confirmed"][i] = confirmed_joints(r.evidence)
-        print(f"  {name} frame {i + 1}/{n} {r.status} {dt:.1f} s", flush=True)
+            out["rendered"][i], out["residual"][i] = d.rendered, d.residual
+            out["confirmed"][i] = confirmed_joints(d.outcomes)
+        print(f"  {name} frame {i + 1}/{n} {e.status} {dt:.1f} s", flush=True)
     most = max(len(v) for v in vertices)
     out["vertices"] = np.stack([np.pad(v, ((0, most - len(v)), (0, 0)), constant_values=np.nan)
                                 for v in vertices])  # fmt: skip

@@ -37,7 +37,8 @@ from tracker.model.body import BodyModel
 from tracker.model.mesh import clear_mesh_cache
 from tracker.model.skeleton import DOFS, descendants, dof_index
 from tracker.params import TrackerParams
-from tracker.track import STAGES, track_recording
+from tracker.result import STAGES
+from tracker.track import track_recording
 
 CONFIGS: dict[str, dict] = {
     "combined (default)": {},

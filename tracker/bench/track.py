@@ -26,7 +26,8 @@ from tracker.evaluate.joints import evaluate
 from tracker.io.recording import gt_in_vocabulary, load_recording
 from tracker.model.shape import BodyShape
 from tracker.params import TrackerParams
-from tracker.track import STAGES, track_recording
+from tracker.result import STAGES
+from tracker.track import track_recording
 
 
 def bench_shape() -> BodyShape:

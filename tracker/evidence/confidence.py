@@ -1,7 +1,7 @@
 """Per-joint confidence in 0..1 from the evidence the tracker has for each joint.
 
 A joint is as trustworthy as the depth pixels that pin down the body parts meeting at it. The
-best pose is rendered anyway (FrameResult.rendered, .residual), so for each part we count its
+best pose is rendered anyway (Diagnostics.rendered, .residual), so for each part we count its
 front-facing mesh vertices that land in the image, how many of those the rendered image shows
 (not hidden behind another part: an arm behind the torso is seen by nobody), and how many of
 those sit on subject pixels whose measured depth agrees with the body. A part the sensor does
