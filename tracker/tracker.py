@@ -127,6 +127,15 @@ class Tracker:
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
+        out = self._judge(frame, pre, lik, result, assoc, tracked, prior_fn, status, detections, timings)
+        timings["total"] = time.perf_counter() - t0
+        return out
+
+    def _judge(self, frame: Frame, pre: Preprocessed, lik: DepthLikelihood, result: SearchResult,
+               assoc: Association, tracked: np.ndarray, prior_fn: Objective | None, status: str,
+               detections: list[Detection], timings: dict[str, float]) -> FrameResult:
+        """The last stage: the best pose's likelihood apart from its prior, its residual, whether
+        it is lost, the velocity carried into the next frame, and the frame's result."""
         t2 = time.perf_counter()
         best = assoc.state
         skin = self.model.skin_matrices(best[None])
@@ -164,7 +173,6 @@ class Tracker:
         )  # fmt: skip
         hypotheses = Hypotheses(hyp, scores, self.model.joints(hyp))
         timings["finish"] = time.perf_counter() - t2
-        timings["total"] = time.perf_counter() - t0
         return FrameResult(estimate, Diagnostics(
             hypotheses=hypotheses, n_hypotheses=result.hypotheses + assoc.hypotheses,
             pass_scores=result.pass_scores, detections=detections, outcomes=assoc.outcomes,
