@@ -254,8 +254,8 @@ class Tracker:
     def _likelihood(self, frame: Frame) -> DepthLikelihood:
         intr = frame.intrinsics
         if self.likelihood is not None and (
-            self.likelihood.camera.width * self.params.likelihood.downsample != intr.width
-            or self.likelihood.camera.height * self.params.likelihood.downsample != intr.height
+            self.likelihood.intrinsics.width * self.params.likelihood.downsample != intr.width
+            or self.likelihood.intrinsics.height * self.params.likelihood.downsample != intr.height
         ):
             self.close()
         if self.likelihood is None:

@@ -16,17 +16,18 @@ from pathlib import Path
 import numpy as np
 
 from tracker.bench.report import DocsTarget
+from tracker.io.recording import Intrinsics
 from tracker.likelihood.gl import GLDepthRenderer
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 
 HFOV_FX_AT_176 = 220.0  # focal length giving 43.6 degrees across 176 pixels; scaled per size
 WINDOW_S = 0.25  # one timing window; cases take turns window by window
 
 
-def _camera(width: int, height: int) -> Camera:
+def _camera(width: int, height: int) -> Intrinsics:
     f = HFOV_FX_AT_176 * width / 176.0
-    return Camera(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+    return Intrinsics(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
 
 
 def _window(score: Callable[[np.ndarray], np.ndarray], pool: np.ndarray, n: int, at: int) -> float:

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from tracker.bench.synth import Scene, SensorModel, measure, plane_depths
 from tracker.io.recording import JOINT_NAMES, Intrinsics, save_recording
 from tracker.likelihood.backends import make_renderer
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.skeleton import BODY_TO_CAMERA
 from tracker.model.skin import skin_vertices
@@ -47,8 +47,8 @@ def render_still(model: BodyModel, state: np.ndarray, scene: Scene, sensor: Sens
     than the coarse tracking mesh, which is quicker to build."""
     k = sensor.intrinsics()
     s = sensor.supersample
-    hi = Camera(sensor.width * s, sensor.height * s, k[0] * s, k[1] * s, k[2] * s + (s - 1) / 2,
-                k[3] * s + (s - 1) / 2)  # fmt: skip
+    hi = Intrinsics(k[0] * s, k[1] * s, k[2] * s + (s - 1) / 2, k[3] * s + (s - 1) / 2,
+                    sensor.width * s, sensor.height * s)  # fmt: skip
     renderer = make_renderer(hi, ErrorModel(), backend="gl", batch=1)
     renderer.set_mesh(model.display_mesh if fine else model.tracking_mesh)
     body = renderer.render_depth(model.skin_matrices(state[None]))[0]

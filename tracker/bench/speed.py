@@ -30,10 +30,10 @@ from tracker.bench.calls import markdown as calls_markdown
 from tracker.bench.render import WINDOW_S, _camera, _window
 from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import evaluate
-from tracker.io.recording import Recording, load_recording
+from tracker.io.recording import Intrinsics, Recording, load_recording
 from tracker.likelihood.gl import GLDepthRenderer
 from tracker.likelihood.pool import PooledRenderer
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.mesh import clear_mesh_cache
 from tracker.model.skeleton import DOFS, descendants, dof_index
@@ -60,7 +60,7 @@ TRIANGLES = (1000, 1500, 3000, 6000, 12000)
 class _Bench:
     """A standing body at 3 m, one renderer per variant, and pools of perturbed poses."""
 
-    def __init__(self, camera: Camera, faces: int | None = None, batch: int = 256,
+    def __init__(self, camera: Intrinsics, faces: int | None = None, batch: int = 256,
                  pooled: bool = False) -> None:
         self.body = BodyModel(tracking_faces=faces)
         self.base = self.body.standing_state((0.0, 0.0, 3.0))

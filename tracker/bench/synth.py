@@ -22,9 +22,9 @@ import numpy as np
 
 from tracker.bench.bvh import load_motion
 from tracker.bench.retarget import retarget
-from tracker.io.recording import JOINT_NAMES, save_recording
+from tracker.io.recording import JOINT_NAMES, Intrinsics, save_recording
 from tracker.likelihood.backends import make_renderer
-from tracker.likelihood.render import Camera, DepthRenderer, ErrorModel
+from tracker.likelihood.render import DepthRenderer, ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.shape import BodyShape
 from tracker.model.skeleton import dof_index
@@ -82,7 +82,7 @@ class Scene:
         return tilt @ flip, np.array([0.0, self.camera_height_m, 0.0])
 
 
-def plane_depths(scene: Scene, camera: Camera) -> np.ndarray:
+def plane_depths(scene: Scene, camera: Intrinsics) -> np.ndarray:
     """z depth (metres) of the floor and back wall at every pixel; 0 where the ray misses both."""
     rot, centre = scene.world_to_camera()
     u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
@@ -102,7 +102,7 @@ def plane_depths(scene: Scene, camera: Camera) -> np.ndarray:
 
 
 def measure(
-    clean: np.ndarray, camera_hi: Camera, sensor: SensorModel, rng: np.random.Generator
+    clean: np.ndarray, camera_hi: Intrinsics, sensor: SensorModel, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
     """Super-sampled clean z (Hs x Ws metres, 0 = nothing) -> depth and amplitude (H x W uint16)."""
     s = sensor.supersample
@@ -247,7 +247,7 @@ SEAT_AHEAD_OF_HIPS_M = 0.12  # the seat's centre lies under the thighs
 SEAT_BEHIND_M = 0.3  # seated this far behind where the motion stands: standing up steps forward
 
 
-def box_depths(boxes: tuple[Box, ...], scene: Scene, camera: Camera) -> np.ndarray:
+def box_depths(boxes: tuple[Box, ...], scene: Scene, camera: Intrinsics) -> np.ndarray:
     """z depth (metres) of the nearest box at every pixel; 0 where the ray misses them all."""
     rot, centre = scene.world_to_camera()
     u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
@@ -431,14 +431,8 @@ def render_recording(
         states, chair = _apply_path(model, states, scene, props)
     intr = sensor.intrinsics()
     s = sensor.supersample
-    hi = Camera(
-        sensor.width * s,
-        sensor.height * s,
-        intr[0] * s,
-        intr[1] * s,
-        intr[2] * s + (s - 1) / 2,
-        intr[3] * s + (s - 1) / 2,
-    )
+    hi = Intrinsics(intr[0] * s, intr[1] * s, intr[2] * s + (s - 1) / 2, intr[3] * s + (s - 1) / 2,
+                    sensor.width * s, sensor.height * s)
     background = plane_depths(scene, hi)
     renderer = make_renderer(hi, ErrorModel(), backend=backend, batch=16)
     if props is not None:

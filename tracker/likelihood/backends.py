@@ -7,11 +7,12 @@ from __future__ import annotations
 
 from typing import Literal
 
-from tracker.likelihood.render import Camera, DepthRenderer, ErrorModel
+from tracker.io.recording import Intrinsics
+from tracker.likelihood.render import DepthRenderer, ErrorModel
 
 
 def make_renderer(
-    camera: Camera,
+    camera: Intrinsics,
     error_model: ErrorModel,
     backend: Literal["gl", "ref"] = "gl",
     batch: int = 256,

@@ -13,7 +13,7 @@ import numpy as np
 
 from tracker.io.recording import Intrinsics
 from tracker.likelihood.backends import make_renderer
-from tracker.likelihood.render import Camera, DepthRenderer, ErrorModel, pixel_errors
+from tracker.likelihood.render import DepthRenderer, ErrorModel, pixel_errors
 from tracker.model.skin import SkinnedMesh
 from tracker.params import LikelihoodParams
 
@@ -26,11 +26,9 @@ class DepthLikelihood:
         self.params = params
         k = params.downsample
         self.intrinsics = intrinsics.scaled(1.0 / k) if k > 1 else intrinsics
-        i = self.intrinsics
-        self.camera = Camera(i.width, i.height, i.fx, i.fy, i.cx, i.cy)
         self.error_model = ErrorModel(truncation_m=params.truncation_m, window=params.window,
                                       contact_m=params.contact_m)
-        self.renderer: DepthRenderer = make_renderer(self.camera, self.error_model, backend, batch,
+        self.renderer: DepthRenderer = make_renderer(self.intrinsics, self.error_model, backend, batch,
                                                      crop=params.crop, processes=processes)
         self.subject_pixels = 0
         self.evaluated = 0  # hypotheses scored, and in how many calls (batches), so far
@@ -45,7 +43,7 @@ class DepthLikelihood:
         z = subject_depth.astype(np.float32)
         hide = None if surface is None else surface.astype(np.float32)
         if self.params.downsample > 1:
-            size = (self.camera.width, self.camera.height)
+            size = (self.intrinsics.width, self.intrinsics.height)
             z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
             hide = None if hide is None else cv2.resize(hide, size, interpolation=cv2.INTER_NEAREST)
         self.subject = z

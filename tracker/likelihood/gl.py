@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import moderngl
 import numpy as np
 
-from tracker.likelihood.render import Camera, DepthRenderer, ErrorModel, OpenGLUnavailable
+from tracker.io.recording import Intrinsics
+from tracker.likelihood.render import FAR_M, NEAR_M, DepthRenderer, ErrorModel, OpenGLUnavailable
 from tracker.model.skin import SkinnedMesh
 
 GL_VERSION = 330
@@ -228,7 +229,7 @@ class Region:
     h: int
 
     @classmethod
-    def whole(cls, camera: Camera) -> Region:
+    def whole(cls, camera: Intrinsics) -> Region:
         return cls(0, 0, camera.width, camera.height)
 
     @property
@@ -247,7 +248,7 @@ class AtlasLayout:
     block: int
 
     @classmethod
-    def for_camera(cls, camera: Camera, tiles: int, max_size: int, block: int) -> AtlasLayout:
+    def for_camera(cls, camera: Intrinsics, tiles: int, max_size: int, block: int) -> AtlasLayout:
         """Tiles padded to whole blocks, cols x rows of them, about square."""
         tile_w = -(-camera.width // block) * block
         tile_h = -(-camera.height // block) * block
@@ -297,17 +298,16 @@ class AtlasLayout:
         return tiles[:n, :height, :width]
 
 
-def _linear_z(camera: Camera) -> tuple[float, float]:
-    """(A, B) with z = A / (B - d) for window depth d = (1/near - 1/z) / (1/near - 1/far)."""
-    k = 1.0 / camera.near - 1.0 / camera.far
-    return 1.0 / k, (1.0 / camera.near) / k
+_K = 1.0 / NEAR_M - 1.0 / FAR_M
+LINEAR_Z = (1.0 / _K, (1.0 / NEAR_M) / _K)
+"""(A, B) with z = A / (B - d) for window depth d = (1/near - 1/z) / (1/near - 1/far)."""
 
 
 class _Atlas:
     """The GL objects of one layout: depth atlas, block-sum target and its error program."""
 
     def __init__(
-        self, ctx: moderngl.Context, camera: Camera, model: ErrorModel, layout: AtlasLayout
+        self, ctx: moderngl.Context, camera: Intrinsics, model: ErrorModel, layout: AtlasLayout
     ) -> None:
         self.layout = layout
         self.depth = ctx.depth_texture(layout.size)
@@ -326,7 +326,7 @@ class _Atlas:
         prog["still"] = 3
         if "image_size" in prog:  # only the window reads it
             prog["image_size"] = (camera.width, camera.height)
-        prog["linear_z"] = _linear_z(camera)
+        prog["linear_z"] = LINEAR_Z
         prog["truncation"] = model.truncation_m
         prog["contact"] = model.contact_m
         self.program = prog
@@ -362,7 +362,7 @@ class GLDepthRenderer(DepthRenderer):
     With `crop` (the default) tiles hold only the region a batch can change (see `Region`).
     """
 
-    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int = 256,
+    def __init__(self, camera: Intrinsics, error_model: ErrorModel, batch: int = 256,
                  crop: bool = True) -> None:
         super().__init__(camera, error_model)
         if batch < 1:
@@ -404,7 +404,7 @@ class GLDepthRenderer(DepthRenderer):
 
     def _make_depth_program(self) -> moderngl.Program:
         cam = self.camera
-        n, f = cam.near, cam.far
+        n, f = NEAR_M, FAR_M
         prog = self.ctx.program(vertex_shader=_DEPTH_VS, fragment_shader=_DEPTH_FS)
         prog["focal"] = (cam.fx, cam.fy)
         prog["clip_z"] = ((f + n) / (f - n), -2.0 * f * n / (f - n))
@@ -503,7 +503,7 @@ class GLDepthRenderer(DepthRenderer):
         bones, corners = self._bone_boxes(moving)
         x = np.einsum("nkij,kcj->nkci", skin_matrices[:, bones, :3, :].astype(np.float64), corners)
         z = x[..., 2]
-        if z.min() <= cam.near:  # the near plane cuts some face: keep the whole image
+        if z.min() <= NEAR_M:  # the near plane cuts some face: keep the whole image
             return whole
         u = cam.fx * x[..., 0] / z + cam.cx
         v = cam.fy * x[..., 1] / z + cam.cy
@@ -644,7 +644,7 @@ class GLDepthRenderer(DepthRenderer):
         m = self._checked(skin_matrices, need_observation=False)
         cam, atlas = self.camera, self._atlas
         out = np.empty((len(m), cam.height, cam.width), np.float32)
-        a, b = _linear_z(cam)
+        a, b = LINEAR_Z
         with self.ctx:
             for start in range(0, len(m), self.batch):
                 chunk = m[start : start + self.batch]

@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tracker.io.recording import Intrinsics
 from tracker.likelihood.gl import GLDepthRenderer
-from tracker.likelihood.render import Camera, DepthRenderer, ErrorModel
+from tracker.likelihood.render import DepthRenderer, ErrorModel
 from tracker.model.skin import SkinnedMesh
 
 log = logging.getLogger(__name__)
@@ -36,7 +37,7 @@ READY_WAIT_S = 60.0  # a helper not up by then (a hung GL start) is dropped
 class _Helper:
     """One helper process and its end of the socket; `None` connection once it has failed."""
 
-    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int, crop: bool) -> None:
+    def __init__(self, camera: Intrinsics, error_model: ErrorModel, batch: int, crop: bool) -> None:
         ours, theirs = socket.socketpair()
         # The helper imports this package from where this process found it, whatever its cwd
         # (-P: a checkout of another version in the cwd must not shadow it).
@@ -105,7 +106,7 @@ class _Helper:
 class PooledRenderer(DepthRenderer):
     """A GLDepthRenderer here plus `processes - 1` helpers; the same scores, shared out."""
 
-    def __init__(self, camera: Camera, error_model: ErrorModel, batch: int = 256, crop: bool = True,
+    def __init__(self, camera: Intrinsics, error_model: ErrorModel, batch: int = 256, crop: bool = True,
                  processes: int = 2) -> None:
         super().__init__(camera, error_model)
         if processes < 1:

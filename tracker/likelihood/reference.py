@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracker.likelihood.render import Camera, DepthRenderer, pixel_errors
+from tracker.io.recording import Intrinsics
+from tracker.likelihood.render import FAR_M, NEAR_M, DepthRenderer, pixel_errors
 from tracker.model.skin import skin_vertices
 
 
@@ -32,7 +33,7 @@ def _clip_near(tri: np.ndarray, near: float) -> list[np.ndarray]:
     return [np.stack([poly[0], poly[k], poly[k + 1]]) for k in range(1, len(poly) - 1)]
 
 
-def _draw(zbuf: np.ndarray, camera: Camera, tri: np.ndarray) -> None:
+def _draw(zbuf: np.ndarray, camera: Intrinsics, tri: np.ndarray) -> None:
     """Z-buffer one 3 x 3 camera-frame triangle with all z >= near into zbuf (H, W)."""
     z = tri[:, 2]
     u = camera.fx * tri[:, 0] / z + camera.cx
@@ -54,16 +55,16 @@ def _draw(zbuf: np.ndarray, camera: Camera, tri: np.ndarray) -> None:
     inv_z = lam[0] / z[0] + lam[1] / z[1] + lam[2] / z[2]
     with np.errstate(divide="ignore"):
         depth = np.where(inside, 1.0 / inv_z, np.inf)
-    depth[depth > camera.far] = np.inf
+    depth[depth > FAR_M] = np.inf
     window = zbuf[v0 : v1 + 1, u0 : u1 + 1]
     np.minimum(window, depth, out=window)
 
 
-def rasterise_depth(camera: Camera, triangles: np.ndarray) -> np.ndarray:
+def rasterise_depth(camera: Intrinsics, triangles: np.ndarray) -> np.ndarray:
     """(F, 3, 3) camera-frame triangles -> (H, W) float32 depth z, metres, 0 = nothing."""
     zbuf = np.full((camera.height, camera.width), np.inf)
     for tri in np.asarray(triangles, dtype=np.float64):
-        for part in _clip_near(tri, camera.near):
+        for part in _clip_near(tri, NEAR_M):
             _draw(zbuf, camera, part)
     return np.where(np.isfinite(zbuf), zbuf, 0.0).astype(np.float32)
 

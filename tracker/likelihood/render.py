@@ -16,32 +16,11 @@ from typing import Self
 
 import numpy as np
 
+from tracker.io.recording import Intrinsics
 from tracker.model.skin import SkinnedMesh
 
-
-@dataclass(frozen=True)
-class Camera:
-    """Pinhole camera, OpenCV convention (x right, y down, z forward, metres).
-
-    A camera-frame point (x, y, z) lands at pixel u = fx x / z + cx, v = fy y / z + cy, pixel
-    centres at integer (u, v) as in the recording contract. Surfaces outside [near, far] (z,
-    metres) are not drawn.
-    """
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    near: float = 0.1
-    far: float = 10.0
-
-    @classmethod
-    def from_intrinsics(cls, width: int, height: int, intrinsics: np.ndarray) -> Camera:
-        """Camera from a recording's `intrinsics` array (fx, fy, cx, cy)."""
-        fx, fy, cx, cy = (float(x) for x in np.asarray(intrinsics, dtype=np.float64))
-        return cls(int(width), int(height), fx, fy, cx, cy)
+NEAR_M = 0.1  # the renderers' clipping planes: surfaces outside [NEAR_M, FAR_M] (z, metres) are
+FAR_M = 10.0  # not drawn. The camera itself is the recording's Intrinsics (OpenCV convention).
 
 
 @dataclass(frozen=True)
@@ -120,7 +99,7 @@ class DepthRenderer(ABC):
     `tracker.model.skin.skin_vertices`). Call `set_mesh` once and `set_observation` per frame.
     """
 
-    def __init__(self, camera: Camera, error_model: ErrorModel) -> None:
+    def __init__(self, camera: Intrinsics, error_model: ErrorModel) -> None:
         self.camera = camera
         self.error_model = error_model
         self.mesh: SkinnedMesh | None = None
