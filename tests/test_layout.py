@@ -8,6 +8,7 @@ from pathlib import Path
 TRACKER = Path(__file__).resolve().parents[1] / "tracker"
 APP = TRACKER.parent / "app"
 TOOLING = "tracker.bench"
+APP_TOOLING = ("app.bench", "app.soak", "app.wsclient")  # the server's own benchmark and soak run
 
 
 def _module_name(path: Path) -> str:
@@ -68,6 +69,12 @@ def test_runtime_modules_never_import_the_tooling_or_the_app() -> None:
     bad = {m: sorted(t for t in graph[m] if t.startswith(TOOLING) or t.startswith("app"))
            for m in runtime}  # fmt: skip
     assert {m: t for m, t in bad.items() if t} == {}
+
+
+def test_the_app_never_imports_its_own_benchmark_and_soak_tools() -> None:
+    graph = import_graph([TRACKER, APP])
+    runtime = [m for m in graph if m.startswith("app") and m not in APP_TOOLING]
+    assert {m: sorted(graph[m] & set(APP_TOOLING)) for m in runtime if graph[m] & set(APP_TOOLING)} == {}
 
 
 def test_the_check_finds_a_circle_and_the_package_parents() -> None:
