@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
-from helpers import wait_until
+from helpers import copied_session, first_frames, wait_until
 
 from app import colours
 from app.__main__ import main
-from app.bench import FAST, free_port, save_first_frames
+from app.bench import FAST
 from app.debugger import Debugger
 from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
@@ -22,27 +22,13 @@ from tracker.io.recording import load_recording, save_recording
 from tracker.io.results import load_result
 from tracker.params import TrackerParams
 
-REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 6  # the first frames of the bundled walk recording (with ground truth)
-
-
-def copied_session(session: Session, start: bool = False) -> Session:
-    """A session holding another one's results (with a worker of its own only if `start`)."""
-    return Session(session.recording, session.params, start=start, results=session.store.items())
-
-
-@pytest.fixture
-def server():
-    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    yield s
-    s.stop()
 
 
 @pytest.fixture(scope="module")
 def tracked(tmp_path_factory) -> Session:
-    walk = load_recording(REPO / "recordings" / "walk.npz")
-    path = save_first_frames(walk, N_FRAMES, tmp_path_factory.mktemp("app") / "walk6.npz")
-    session = Session(load_recording(path), TrackerParams.from_dict(FAST))
+    walk = first_frames("walk", N_FRAMES, tmp_path_factory.mktemp("app"))
+    session = Session(walk, TrackerParams.from_dict(FAST))
     assert session.wait_for(N_FRAMES, 300), session.error
     yield session
     session.close()

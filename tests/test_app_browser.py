@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import viser
-from helpers import wait_until
+from helpers import RECORDINGS, REPO, wait_until
 from PIL import Image
 
 from app.bench import CHROMIUM, CHROMIUM_ARGS, FAST, free_port, save_first_frames
@@ -33,8 +33,7 @@ from tracker.params import TrackerParams
 
 pytestmark = pytest.mark.browser
 
-REPO = Path(__file__).resolve().parents[1]
-WALK = REPO / "recordings" / "walk.npz"
+WALK = RECORDINGS / "walk.npz"
 
 LAYER_NODES = ("/world/cloud", "/world/body/mesh", "/world/hypotheses", "/world/detections")
 SCREENSHOT = REPO / "static" / "debugger.png"

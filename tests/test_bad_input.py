@@ -12,14 +12,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from helpers import LeavesAMark
+from helpers import REPO, LeavesAMark
 from hypothesis import given, settings
 from recording_cases import T, broken_recordings, good_arrays, write_raw
 
 from tracker.__main__ import main
 from tracker.io.results import load_result
 
-REPO = Path(__file__).resolve().parents[1]
 OLD_RESULT = b"an earlier result the failed run must leave alone"
 
 

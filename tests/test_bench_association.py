@@ -5,18 +5,18 @@ import json
 from pathlib import Path
 
 import pytest
+from helpers import RECORDINGS
 
 from tracker.bench.__main__ import UserError, _variant
 from tracker.bench.association import replay, run_association_bench, summarise, variant_params
 from tracker.io.recording import load_recording
 from tracker.params import TrackerParams
 
-REPO = Path(__file__).resolve().parents[1]
 QUICK_START = {"init": {"fit_body": False, "limb_restarts": 0}}
 
 
 def test_the_default_replays_the_tracker_and_variants_differ_from_the_same_state(tmp_path: Path) -> None:
-    rec = load_recording(REPO / "recordings" / "reach.npz")
+    rec = load_recording(RECORDINGS / "reach.npz")
     n = 8
     rec = dataclasses.replace(rec, depth=rec.depth[:n], timestamps=rec.timestamps[:n], amplitude=None,
                               gt_joints=rec.gt_joints[:n])
@@ -43,7 +43,7 @@ def test_the_default_replays_the_tracker_and_variants_differ_from_the_same_state
 
 
 def test_a_recording_without_ground_truth_is_refused() -> None:
-    rec = load_recording(REPO / "recordings" / "reach.npz")
+    rec = load_recording(RECORDINGS / "reach.npz")
     rec = dataclasses.replace(rec, gt_joints=None)
     with pytest.raises(ValueError, match="ground-truth"):
         replay(rec, TrackerParams(), {"default": variant_params(TrackerParams(), {})})

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from helpers import RECORDINGS
 
 from tracker.bench.track import _overall, compare_table, markdown_table, plot_errors, variants
 from tracker.params import TrackerParams
@@ -97,7 +98,7 @@ def test_speed_bench_rows_and_table() -> None:
     from tracker.io.recording import load_recording
 
     assert _merged({"a": 1, "g": {"x": 1, "y": 2}}, {"g": {"y": 3}}) == {"a": 1, "g": {"x": 1, "y": 3}}
-    rec = _first(load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz"), 3)
+    rec = _first(load_recording(RECORDINGS / "walk.npz"), 3)
     assert len(rec) == 3
     rows = tracker_rates({"walk": rec}, TrackerParams(), {"model-based only": {"evidence": {"use": False}}})
     (row,) = rows
@@ -142,7 +143,7 @@ def test_call_costs_and_the_calls_of_a_tracked_frame() -> None:
         assert c["call_ms"][str(CALL_SIZES[-1])] > c["call_ms"][str(CALL_SIZES[0])]
     # A whole-body hypothesis draws every face; a forearm one a tenth of them.
     assert by_move["whole body"]["per_hypothesis_ms"] > 2 * by_move["forearm"]["per_hypothesis_ms"]
-    rec = _first(load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz"), 3)
+    rec = _first(load_recording(RECORDINGS / "walk.npz"), 3)
     quick_start = {"evidence": {"use": False}, "init": {"fit_body": False, "limb_restarts": 0}}
     pattern = call_pattern(rec, TrackerParams.from_dict(quick_start))
     assert pattern["frames"] == 2

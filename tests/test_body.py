@@ -21,11 +21,6 @@ from tracker.model.skeleton import (
 from tracker.model.skin import skin_vertices
 
 
-@pytest.fixture(scope="module")
-def model() -> BodyModel:
-    return BodyModel()
-
-
 def random_states(model: BodyModel, n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     base = model.standing_state()

@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import DATA
 from scipy.spatial.transform import Rotation
 
 from tracker.bench.bvh import LANDMARKS, BvhError, Motion, load_motion, parse_bvh
 
-MOTION_DIR = Path(
-    os.environ.get("MOTION_DIR") or Path(__file__).resolve().parents[2] / "shared" / "motion"
-)
 CLIPS = {
     "cgspeed_motionbuilder": "mb_12_03_walk.bvh",
     "cgspeed_3dsmax": "max_131_01.bvh",
@@ -51,13 +48,6 @@ def write(tmp_path: Path, text: str, name: str = "clip.bvh") -> Path:
     path = tmp_path / name
     path.write_text(text)
     return path
-
-
-@pytest.fixture(scope="module")
-def motion_dir() -> Path:
-    if not MOTION_DIR.is_dir():
-        pytest.fail(f"no motion clips at {MOTION_DIR}; set MOTION_DIR to shared/motion")
-    return MOTION_DIR
 
 
 @pytest.fixture(scope="module")
@@ -122,8 +112,11 @@ def test_malformed_files_raise_one_clear_sentence(
     assert "\n" not in message and message.endswith(".")
 
 
-def test_truncated_real_clip(tmp_path: Path, motion_dir: Path) -> None:
-    text = (motion_dir / CLIPS["cgspeed_motionbuilder"]).read_text()
+def test_truncated_real_clip(tmp_path: Path) -> None:
+    """On the first frames of a real clip (in the repository, so that a clone runs it too)."""
+    clip = DATA / "mb_12_03_walk_first8.bvh"
+    assert parse_bvh(clip).positions.shape[0] == 8  # whole, it parses
+    text = clip.read_text()
     path = write(tmp_path, text[: len(text) * 2 // 3], "cut.bvh")
     with pytest.raises(BvhError, match=r"cut\.bvh: line \d+ stops after \d+ of the 96 values"):
         parse_bvh(path)

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from helpers import INTR
 
-from tracker.bench.synth import SensorModel
 from tracker.evidence.association import DetectionOutcome
 from tracker.evidence.confidence import DETECTION_CONFIDENCE, joint_confidence, joint_evidence
-from tracker.io.recording import JOINT_NAMES, Intrinsics
+from tracker.io.recording import JOINT_NAMES
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.model.body import BodyModel
 from tracker.model.skeleton import dof_index
@@ -14,8 +14,6 @@ from tracker.model.skin import skin_vertices
 from tracker.observe.detect import Detection
 from tracker.params import LikelihoodParams
 
-SENSOR = SensorModel()
-INTR = Intrinsics(*SENSOR.intrinsics(), SENSOR.width, SENSOR.height)
 TRUNK = [JOINT_NAMES.index(n) for n in ("chest", "pelvis", "head", "neck")]
 
 

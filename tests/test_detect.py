@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import INTR, RECORDINGS
 
-from tracker.bench.synth import Scene, SensorModel, plane_depths
+from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, Frame, Intrinsics, load_recording
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.render import Camera, ErrorModel
@@ -19,16 +19,9 @@ from tracker.model.skeleton import PARTS, dof_index
 from tracker.observe import detect
 from tracker.observe.preprocess import preprocess
 
-REPO = Path(__file__).resolve().parents[1]
-SR4000 = Intrinsics(*SensorModel().intrinsics(), 176, 144)
 KINECT = Intrinsics.from_fov(640, 480, 62.0, 48.6)
 TIPS = ("crown", "l_fingertip", "r_fingertip", "l_toe", "r_toe")
 TIP_PARTS = ("head", "l_hand", "r_hand", "l_foot", "r_foot")
-
-
-@pytest.fixture(scope="module")
-def model() -> BodyModel:
-    return BodyModel()
 
 
 def star_pose(model: BodyModel, position=(0.0, 0.0, 3.4), yaw: float = 0.0) -> np.ndarray:
@@ -59,7 +52,7 @@ def render(model: BodyModel, state: np.ndarray, k: Intrinsics, scene: Scene | No
     return np.where((body > 0) & ((body < room) | (room == 0)), body, room).astype(np.float32)
 
 
-@pytest.mark.parametrize("k", [SR4000, KINECT], ids=["176x144", "640x480"])
+@pytest.mark.parametrize("k", [INTR, KINECT], ids=["176x144", "640x480"])
 def test_agex_first_five_extrema_are_head_hands_and_feet(model: BodyModel, k: Intrinsics) -> None:
     state = star_pose(model)
     result = detect.agex(render(model, state, k), k)
@@ -79,10 +72,10 @@ def test_agex_first_five_extrema_are_head_hands_and_feet(model: BodyModel, k: In
 
 
 def test_agex_on_an_empty_or_tiny_subject_finds_nothing() -> None:
-    assert detect.agex(np.zeros((144, 176), np.float32), SR4000).extrema == ()
+    assert detect.agex(np.zeros((144, 176), np.float32), INTR).extrema == ()
     speck = np.zeros((144, 176), np.float32)
     speck[70:73, 80:83] = 3.0
-    assert detect.agex(speck, SR4000).extrema == ()
+    assert detect.agex(speck, INTR).extrema == ()
 
 
 def test_agex_keeps_an_arm_in_front_of_the_torso_apart(model: BodyModel) -> None:
@@ -94,12 +87,12 @@ def test_agex_keeps_an_arm_in_front_of_the_torso_apart(model: BodyModel) -> None
     hand = model.points_on_parts(
         state[None], np.array([PARTS["l_hand"]]), model.skeleton.ends["l_fingertip"][None]
     )[0, 0]
-    depth = render(model, state, SR4000)
-    u, v = np.rint(SR4000.project(hand)).astype(int)
+    depth = render(model, state, INTR)
+    u, v = np.rint(INTR.project(hand)).astype(int)
     assert depth[v, u] - hand[2] > 0.3  # the torso is far behind the fingertip's pixel
 
     def hand_extremum(params: detect.AgexParams) -> detect.Extremum:
-        result = detect.agex(depth, SR4000, params)
+        result = detect.agex(depth, INTR, params)
         return min(result.extrema, key=lambda e: np.linalg.norm(e.position - hand))
 
     gated = hand_extremum(detect.AgexParams())
@@ -144,12 +137,12 @@ def test_a_kinect_like_640x480_frame_gives_head_and_hands(model: BodyModel, dete
 
 
 def test_a_frame_without_anyone_gives_no_detections(detector) -> None:
-    empty = Frame(0, np.zeros((144, 176), np.float32), SR4000, 0.0)
+    empty = Frame(0, np.zeros((144, 176), np.float32), INTR, 0.0)
     assert detect.detect_frame(empty, model=detector) == []
 
 
 def test_detect_recording_writes_the_contract_form(detector) -> None:
-    rec = load_recording(REPO / "recordings" / "walk.npz")
+    rec = load_recording(RECORDINGS / "walk.npz")
     frames = [rec.frame(i) for i in range(3)]
     out = detect.detect_recording(frames, detector)
     assert list(out) == ["frames"] and len(out["frames"]) == 3
@@ -188,7 +181,7 @@ HELD_OUT_FLOOR = {
 
 
 def test_held_out_precision_and_recall(detector) -> None:
-    recs = [load_recording(p) for p in sorted((REPO / "recordings").glob("*.npz"))]
+    recs = [load_recording(p) for p in sorted(RECORDINGS.glob("*.npz"))]
     scores = detect.evaluate_detector(recs, detector, frames=slice(None, None, 3))
     assert scores["frames"] == sum(math.ceil(len(r) / 3) for r in recs)
     for label, (precision, recall) in HELD_OUT_FLOOR.items():

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import flat_recording
 
 from tracker.__main__ import main
 from tracker.evaluate.joints import EvaluationError
 from tracker.evaluate.markers import evaluate_markers
-from tracker.io.recording import save_recording
 from tracker.io.results import TrackResult, save_result
 from tracker.model.body import BodyModel
 from tracker.model.shape import BodyShape
@@ -107,8 +107,7 @@ def test_evaluate_markers_command(
     states = moving_states(body)
     markers, _ = skin_markers(body, states)
     rec, res = tmp_path / "rec.npz", tmp_path / "res.npz"
-    save_recording(rec, np.ones((T, 2, 2), np.uint16), (1.0, 1.0, 0.5, 0.5), np.arange(T) / 25,
-                   {"sensor": "SR4000", "fps": 25, "source": "test"},
+    flat_recording(rec, T, 25, sensor="SR4000",
                    extras={"gt_markers": markers.astype(np.float32),
                            "gt_marker_ids": np.arange(len(MARKER_PARTS), dtype=np.int32)})
     save_result(res, result_of(body, states))
@@ -121,8 +120,7 @@ def test_evaluate_markers_command(
     assert main(["evaluate", str(res), str(rec), "--markers", "--fit-frames", str(T)]) == 2
     assert "--fit-frames must be between 1 and 39" in capsys.readouterr().err
     plain = tmp_path / "plain.npz"
-    save_recording(plain, np.ones((T, 2, 2), np.uint16), (1.0, 1.0, 0.5, 0.5), np.arange(T) / 25,
-                   {"sensor": "SR4000", "fps": 25, "source": "test"})
+    flat_recording(plain, T, 25, sensor="SR4000")
     assert main(["evaluate", str(res), str(plain), "--markers"]) == 2
     assert "has no marker ground truth" in capsys.readouterr().err
     assert main(["evaluate", str(res), str(plain)]) == 2  # without --markers: joint ground truth, as before

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
+from helpers import CAMERA, INTR
 
-from tracker.bench.synth import SensorModel
 from tracker.evidence.association import associate, matched_support, support
 from tracker.evidence.propagate import (
     TRUNK_PARTS,
@@ -13,26 +13,17 @@ from tracker.evidence.propagate import (
     propagate,
     span_distance,
 )
-from tracker.io.recording import JOINT_NAMES, Intrinsics
+from tracker.io.recording import JOINT_NAMES
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.depth import DepthLikelihood
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.skeleton import DOFS, dof_index
 from tracker.observe.detect import Detection
 from tracker.params import EvidenceParams, LikelihoodParams, SearchParams
 from tracker.search.climb import hill_climb, search_steps
 
-SENSOR = SensorModel()
-FX, FY, CX, CY = SENSOR.intrinsics()
-INTR = Intrinsics(FX, FY, CX, CY, SENSOR.width, SENSOR.height)
-CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
 TORSO = [JOINT_NAMES.index(n) for n in ("pelvis", "chest", "neck", "left_hip", "right_hip")]
-
-
-@pytest.fixture(scope="module")
-def model() -> BodyModel:
-    return BodyModel()
 
 
 def test_the_unscented_update_moves_a_hand_20cm_and_keeps_the_torso(model: BodyModel) -> None:

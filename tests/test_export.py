@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from helpers import flat_recording
 
 from tracker.__main__ import main
 from tracker.bench.bvh import parse_bvh
@@ -16,7 +17,7 @@ from tracker.io.export.bvh import write_bvh
 from tracker.io.export.csv import joints_csv, result_csv
 from tracker.io.export.gltf import glb_bytes
 from tracker.io.export.pose import CAMERA_TO_EXPORT, ExportError, animation_poses
-from tracker.io.recording import JOINT_NAMES, save_recording
+from tracker.io.recording import JOINT_NAMES
 from tracker.io.results import TrackResult, save_result
 from tracker.model.body import BodyModel
 from tracker.model.shape import BodyShape
@@ -233,8 +234,7 @@ def test_export_command_writes_each_format(body: BodyModel, states: np.ndarray, 
     res = tmp_path / "take.npz"
     save_result(res, make_result(body, states))
     rec = tmp_path / "rec.npz"
-    save_recording(rec, np.ones((T, 2, 2), np.uint16), (1.0, 1.0, 0.5, 0.5), 10 + np.arange(T) / 30,
-                   {"sensor": "x", "fps": 30, "source": "test"})
+    flat_recording(rec, T, 30, start=10.0)
     assert main(["export", str(res), "--format", "bvh", "--recording", str(rec)]) == 0
     assert parse_bvh(tmp_path / "take.bvh").frame_time == pytest.approx(1 / 30)
     assert main(["export", str(res), "--format", "csv", "--out", str(tmp_path / "j.csv"), "--fps", "10"]) == 0
@@ -243,7 +243,6 @@ def test_export_command_writes_each_format(body: BodyModel, states: np.ndarray, 
     assert (tmp_path / "n.csv").read_text().startswith("frame,status,estimated,head_x")
     capsys.readouterr()
     short = tmp_path / "short.npz"
-    save_recording(short, np.ones((2, 2, 2), np.uint16), (1.0, 1.0, 0.5, 0.5), [0.0, 0.1],
-                   {"sensor": "x", "fps": 10, "source": "test"})
+    flat_recording(short, 2, 10)
     assert main(["export", str(res), "--format", "bvh", "--recording", str(short)]) == 2
     assert "the result has 6 frames but" in capsys.readouterr().err

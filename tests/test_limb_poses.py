@@ -7,20 +7,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import CAMERA, SENSOR
 
-from tracker.bench.synth import Scene, SensorModel, plane_depths
+from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
 from tracker.likelihood.backends import make_renderer
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, arm_joints
 from tracker.model.skeleton import LOWER, UPPER, dof_index
 from tracker.params import TrackerParams
 from tracker.tracker import Tracker
-
-SENSOR = SensorModel()
-FX, FY, CX, CY = SENSOR.intrinsics()
-CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
 
 
 def arm_features(model: BodyModel, side: str, dofs: list[int], values: np.ndarray) -> np.ndarray:

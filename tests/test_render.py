@@ -6,11 +6,11 @@ import moderngl
 import numpy as np
 import pytest
 import trimesh
+from helpers import RENDER_CAMERA
 from scipy.spatial.transform import Rotation
 
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.render import (
-    Camera,
     DepthRenderer,
     ErrorModel,
     OpenGLUnavailable,
@@ -20,7 +20,7 @@ from tracker.model.body import BodyModel
 from tracker.model.skeleton import DOFS
 from tracker.model.skin import SkinnedMesh
 
-CAMERA = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)  # 43.6 degrees horizontal field of view
+CAMERA = RENDER_CAMERA
 MODEL = ErrorModel(truncation_m=0.1)
 
 
@@ -429,7 +429,7 @@ def test_a_pose_scores_the_same_in_every_tile(crop: bool) -> None:
     put on a fixed sub-pixel grid, one tile in six or so gained or lost a silhouette pixel
     (a whole truncated error, 5 nats at the default scale) from rounding alone."""
     body = BodyModel()
-    camera = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)
+    camera = RENDER_CAMERA
     for distance in (2.2, 3.0):
         m = body.skin_matrices(np.repeat(body.standing_state((0.0, 0.0, distance))[None], 40, axis=0))
         with make_renderer(camera, MODEL, "gl", batch=256, crop=crop) as r:

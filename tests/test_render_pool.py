@@ -6,15 +6,16 @@ import logging
 
 import numpy as np
 import pytest
+from helpers import RENDER_CAMERA
 
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.gl import GLDepthRenderer
 from tracker.likelihood.pool import PooledRenderer
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.skeleton import DOFS, descendants, dof_index
 
-CAMERA = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)
+CAMERA = RENDER_CAMERA
 MODEL = ErrorModel(truncation_m=0.1, window=1)
 
 

@@ -8,7 +8,6 @@ motion clips with the default parameters.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,8 +33,6 @@ from tracker.model.body import BodyModel
 from tracker.params import TrackerParams
 from tracker.track import track_recording
 
-REPO = Path(__file__).resolve().parents[1]
-MOTION_DIR = Path(os.environ.get("MOTION_DIR", REPO.parent / "shared" / "motion"))
 FAST = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 600}}
 # The scenes whose scores are not asserted: no limb restarts at their starts, no recovery either.
 LIGHT = {"init": {"fit_body": False, "limb_restarts": 0},
@@ -241,11 +238,9 @@ def test_the_bench_command_refuses_an_unknown_scene(tmp_path: Path, capsys: pyte
 
 
 @pytest.mark.slow
-def test_full_size_scenes_with_the_default_parameters(tmp_path: Path) -> None:
+def test_full_size_scenes_with_the_default_parameters(tmp_path: Path, motion_dir: Path) -> None:
     """The benchmark itself (`python -m tracker.bench.scenes`, 50 frames a scene, about an hour)."""
-    if not MOTION_DIR.is_dir():
-        pytest.fail(f"no motion clips at {MOTION_DIR}; set MOTION_DIR to shared/motion")
-    rows = {r["scene"]: r for r in run_scene_bench(tmp_path, TrackerParams(), 50, MOTION_DIR)["rows"]}
+    rows = {r["scene"]: r for r in run_scene_bench(tmp_path, TrackerParams(), 50, motion_dir)["rows"]}
     assert len(rows) == len(hard_scenes(50))
     assert all(r["rows_while_out_of_view"] == 0 for r in rows.values())
     walk_out = rows["walk_out"]

@@ -15,37 +15,27 @@ from typing import Any
 import numpy as np
 import pytest
 import viser
-from helpers import wait_until
+from helpers import copied_session, first_frames, wait_until
 
 from app.__main__ import parse_args
-from app.bench import FAST, free_port, save_first_frames
+from app.bench import FAST
 from app.debugger import Debugger
 from app.gui import value_at
 from app.session import Session
 from app.soak import buffered_messages, soak
 from app.soak import main as soak_main
 from app.wsclient import ViewerClient
-from tracker.io.recording import Recording, load_recording
+from tracker.io.recording import Recording
 from tracker.params import TrackerParams
 from tracker.tracker import Tracker
 
-REPO = Path(__file__).resolve().parents[1]
 N_FRAMES = 4
-
-
-@pytest.fixture
-def server():
-    s = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    yield s
-    s.stop()
 
 
 @pytest.fixture(scope="module")
 def short_recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Recording]:
     folder = tmp_path_factory.mktemp("server")
-    return {name: load_recording(save_first_frames(load_recording(REPO / "recordings" / f"{name}.npz"),
-                                                   N_FRAMES, folder / f"{name}.npz"))
-            for name in ("walk", "jumps")}  # fmt: skip
+    return {name: first_frames(name, N_FRAMES, folder) for name in ("walk", "jumps")}
 
 
 @pytest.fixture(scope="module")
@@ -54,11 +44,6 @@ def tracked(short_recordings: dict[str, Recording]) -> Session:
     assert session.wait_for(N_FRAMES, 300), session.error
     yield session
     session.close()
-
-
-def copied(session: Session, start: bool = False) -> Session:
-    """A session holding another one's results; its worker (if started) idles: all is tracked."""
-    return Session(session.recording, session.params, start=start, results=session.store.items())
 
 
 def frames_shown(debugger: Debugger, seconds: float) -> int:
@@ -84,7 +69,8 @@ def test_the_server_listens_on_loopback_unless_told_otherwise() -> None:
 def test_ten_tabs_come_and_go_while_playing(server, tracked: Session, tmp_path: Path) -> None:
     # At 5 frames/s: the server encodes every frame once per tab, and ten tabs at full rate are
     # a load test, not this one.
-    debugger = Debugger(server, copied(tracked), fine_mesh=False, autoplay=True, static_dir=tmp_path, fps=5.0)
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=True, static_dir=tmp_path,
+                        fps=5.0)
     internals = server._websock_server
     try:
         assert wait_until(lambda: debugger._drawn is not None)
@@ -110,7 +96,7 @@ def test_ten_tabs_come_and_go_while_playing(server, tracked: Session, tmp_path: 
 
 
 def test_a_tab_that_stops_reading_does_not_hold_up_playback(server, tracked: Session, tmp_path: Path) -> None:
-    debugger = Debugger(server, copied(tracked), fine_mesh=False, autoplay=True, static_dir=tmp_path)
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=True, static_dir=tmp_path)
     stalled = ViewerClient(server.get_port(), max_queue=16)  # stops reading once 16 payloads wait
     try:
         stalled.send_camera()
@@ -145,7 +131,7 @@ CHEAPEST = {"init": {"fit_body": False, "limb_restarts": 0}, "detect": False, "r
 
 
 def test_parameters_at_their_extremes_while_playing(server, tracked: Session, tmp_path: Path) -> None:
-    session = copied(tracked, start=True)  # a live worker, idle until asked to re-track
+    session = copied_session(tracked, start=True)  # a live worker, idle until asked to re-track
     debugger = Debugger(server, session, fine_mesh=False, autoplay=True, static_dir=tmp_path)
     gui = debugger.params_gui
     try:
@@ -205,7 +191,7 @@ def test_switching_recordings_while_tracking(server, short_recordings: dict[str,
 
 def test_a_short_soak_keeps_memory_and_the_message_buffer_flat(server, tracked: Session,
                                                                tmp_path: Path) -> None:  # fmt: skip
-    debugger = Debugger(server, copied(tracked), fine_mesh=False, autoplay=False, static_dir=tmp_path)
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=False, static_dir=tmp_path)
     reader = ViewerClient(server.get_port())
     try:
         reader.send_camera()
@@ -235,7 +221,7 @@ def test_the_soak_command_refuses_a_run_shorter_than_its_warmup(capsys: pytest.C
 def test_every_parameter_extreme_tracks_without_an_error(server, tracked: Session, tmp_path: Path) -> None:
     """Each control's extreme values the tree accepts, one at a time on top of the cheapest
     settings, through a real tracker step on two frames."""
-    debugger = Debugger(server, copied(tracked), fine_mesh=False, autoplay=False, static_dir=tmp_path)
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=False, static_dir=tmp_path)
     controls = debugger.params_gui.controls
     cases = [(path, value) for path, handle in controls.items() for value in extremes(handle)]
     debugger.close()

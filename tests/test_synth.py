@@ -1,15 +1,12 @@
 """The synthetic recordings: sensor noise model, scene geometry, bundled files."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from helpers import RECORDINGS
 
 from tracker.bench.synth import BUNDLED, Scene, SensorModel, measure, plane_depths
 from tracker.io.recording import load_recording
 from tracker.likelihood.render import Camera
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def hi_camera(sensor: SensorModel) -> Camera:
@@ -75,7 +72,7 @@ def test_floor_and_wall_of_the_scene() -> None:
 
 @pytest.mark.parametrize("name", sorted(BUNDLED))
 def test_bundled_recordings_load_and_their_joints_lie_in_the_silhouette(name: str) -> None:
-    rec = load_recording(REPO / "recordings" / f"{name}.npz")
+    rec = load_recording(RECORDINGS / f"{name}.npz")
     assert 5.0 <= len(rec) / rec.fps <= 8.0
     assert rec.gt_joints is not None and rec.gt_joints.shape == (len(rec), 16, 3)
     fx, fy, cx, cy = rec.intrinsics.fx, rec.intrinsics.fy, rec.intrinsics.cx, rec.intrinsics.cy

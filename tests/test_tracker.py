@@ -7,29 +7,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import CAMERA, INTR, RECORDINGS, REPO, SENSOR
 
-from tracker.bench.synth import Scene, SensorModel, plane_depths
-from tracker.io.recording import JOINT_NAMES, Intrinsics, load_recording, save_recording
+from tracker.bench.synth import Scene, plane_depths
+from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.depth import DepthLikelihood
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.skeleton import LOWER, N_DOF, UPPER, dof_index
 from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
 from tracker.search.climb import hill_climb
 from tracker.search.prior import log_prior, predict
 from tracker.track import track_recording
-
-REPO = Path(__file__).resolve().parents[1]
-SENSOR = SensorModel()
-FX, FY, CX, CY = SENSOR.intrinsics()
-INTR = Intrinsics(FX, FY, CX, CY, SENSOR.width, SENSOR.height)
-CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
-
-
-@pytest.fixture(scope="module")
-def model() -> BodyModel:
-    return BodyModel()
 
 
 @pytest.fixture(scope="module")
@@ -164,7 +154,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 
 def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "cut.npz"
-    bad.write_bytes((REPO / "recordings" / "reach.npz").read_bytes()[:5000])
+    bad.write_bytes((RECORDINGS / "reach.npz").read_bytes()[:5000])
     out = tmp_path / "result.npz"
     p = run_cli("track", str(bad), "--out", str(out), "--quiet")
     assert p.returncode == 2
@@ -172,7 +162,7 @@ def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
     assert not out.exists()
     params = tmp_path / "p.json"
     params.write_text('{"search": {"max_passes": 0}}')
-    p = run_cli("track", str(REPO / "recordings" / "reach.npz"), "--out", str(out), "--params", str(params))
+    p = run_cli("track", str(RECORDINGS / "reach.npz"), "--out", str(out), "--params", str(params))
     assert p.returncode == 2 and "max_passes" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
@@ -217,7 +207,7 @@ def test_search_scores_are_the_objective_of_the_states_they_name(monkeypatch: py
         return result
 
     monkeypatch.setattr(tracker_module, "hill_climb", checked_climb)
-    rec = load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz")
+    rec = load_recording(RECORDINGS / "walk.npz")
     tracker = tracker_module.Tracker(TrackerParams())
     for i in range(2):  # the automatic start (several climbs) and one tracked frame
         tracker.step(rec.frame(i))
