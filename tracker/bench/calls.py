@@ -25,10 +25,10 @@ def call_pattern(recording: Recording, params: TrackerParams) -> dict:
     calls, hypotheses, seconds = [], [], []
     try:
         for frame in recording:
-            was = tracker.likelihood.depth
+            was = tracker.likelihood
             before = (was.calls, was.evaluated) if was is not None else (0, 0)
             result = tracker.step(frame)
-            lik = tracker.likelihood.depth
+            lik = tracker.likelihood
             if lik is None or result.status in ("started", "no_subject"):
                 continue
             if lik is not was:  # made anew this frame: its counts are this frame's
