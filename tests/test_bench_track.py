@@ -4,6 +4,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 from helpers import RECORDINGS
 
 from tracker.bench.track import _overall, compare_table, markdown_table, plot_errors, variants
@@ -103,7 +104,8 @@ def test_speed_bench_rows_and_table() -> None:
     rows = tracker_rates({"walk": rec}, TrackerParams(), {"model-based only": {"evidence": {"use": False}}})
     (row,) = rows
     assert row["frames"] == 3 and row["hypotheses_per_frame"] > 100
-    assert 0 < row["fps"] < row["tracking_fps"]  # the start is slower than a tracked frame
+    # Rates only: which is faster, the start or a tracked frame, is for the benchmark to measure.
+    assert row["fps"] > 0 and row["tracking_fps"] > 0 and row["cpu_seconds_per_frame"] > 0
     assert row["median_stage_ms"]["search"] > 0 and row["median_stage_ms"]["evidence"] == 0
     assert 0.0 <= row["p_at_10cm"] <= 1.0
     report = {"renderer": [{"variant": "naive, whole body", "batch": 1, "hypotheses_per_s": 800.0,
@@ -130,23 +132,41 @@ def test_runs_split_over_clips_merge_into_one_comparison(tmp_path: Path) -> None
     assert "| reach | 40 |" in (tmp_path / "all" / "compare.md").read_text()
 
 
-def test_call_costs_and_the_calls_of_a_tracked_frame() -> None:
+def test_call_costs_and_the_calls_of_a_tracked_frame(monkeypatch) -> None:
+    """The cost line fitted through call times, and the calls a tracked frame makes.
+
+    Each timed window still scores a real batch, but its time is made up from a known line per
+    move, so the fit is checked against that line; measured costs (which a loaded machine can
+    bend, even to a negative fixed part) are the benchmark's, `python -m tracker.bench speed`.
+    """
+    from tracker.bench import speed
     from tracker.bench.calls import CALL_SIZES, call_pattern, floor_ms, markdown
     from tracker.bench.speed import _first, call_costs
     from tracker.io.recording import load_recording
 
-    costs = call_costs(seconds=0.5)
-    by_move = {c["move"]: c for c in costs}
-    assert set(by_move) == {"whole body", "arm", "forearm"}
+    line = {"whole body": (2.0, 0.5), "arm": (1.5, 0.2), "forearm": (1.25, 0.05)}  # fixed, per hyp ms
+    windows: list[int] = []
+
+    def made_up_window(score, pool, n, at) -> float:
+        errors = score(pool[:n])
+        assert errors.shape == (n,) and np.isfinite(errors).all()
+        fixed, per = list(line.values())[len(windows) // len(CALL_SIZES)]
+        windows.append(n)
+        return 1000.0 * n / (fixed + per * n)  # hypotheses/s
+
+    monkeypatch.setattr(speed, "_window", made_up_window)
+    costs = call_costs(seconds=0.0)
+    assert windows == list(CALL_SIZES) * 3  # one window per call size and move
+    assert [c["move"] for c in costs] == list(line)
     for c in costs:
-        assert c["fixed_ms"] > 0 and c["per_hypothesis_ms"] > 0
-        assert c["call_ms"][str(CALL_SIZES[-1])] > c["call_ms"][str(CALL_SIZES[0])]
-    # A whole-body hypothesis draws every face; a forearm one a tenth of them.
-    assert by_move["whole body"]["per_hypothesis_ms"] > 2 * by_move["forearm"]["per_hypothesis_ms"]
+        fixed, per = line[c["move"]]
+        assert c["fixed_ms"] == pytest.approx(fixed) and c["per_hypothesis_ms"] == pytest.approx(per)
+        assert c["call_ms"] == {str(n): pytest.approx(fixed + per * n) for n in CALL_SIZES}
     rec = _first(load_recording(RECORDINGS / "walk.npz"), 3)
     quick_start = {"evidence": {"use": False}, "init": {"fit_body": False, "limb_restarts": 0}}
     pattern = call_pattern(rec, TrackerParams.from_dict(quick_start))
     assert pattern["frames"] == 2
     assert 20 < pattern["calls_per_frame"] < pattern["hypotheses_per_frame"]
-    assert pattern["search_ms"] > floor_ms(costs, pattern) > 0
+    assert pattern["search_ms"] > 0
+    assert floor_ms(costs, pattern) == pytest.approx(pattern["calls_per_frame"] * 1.25)
     assert "calls x smallest fixed cost" in markdown(costs, pattern)

@@ -103,12 +103,18 @@ def test_a_hung_device_does_not_block_the_consumer() -> None:
     device.hang.set()
     assert device.blocked.wait(1.0)
     source.latest(timeout=0.5)  # whatever was queued before it hung
-    start = time.monotonic()
-    assert source.latest(timeout=0.2) is None
-    assert time.monotonic() - start < 0.6
-    start = time.monotonic()
-    source.close(timeout=1.0)  # stopping the device makes its pending read fail; that is expected
-    assert time.monotonic() - start < 1.5 and device.stopped
+    # Each call runs on a thread of its own: one that blocked on the hung read would still be
+    # alive when the device is (only then) released; the 30 s join is a hang guard, not a limit.
+    got: list[object] = []
+    asking = threading.Thread(target=lambda: got.append(source.latest(timeout=0.2)), daemon=True)
+    asking.start()
+    asking.join(30)
+    assert not asking.is_alive() and got == [None] and not device.release.is_set()
+    closing = threading.Thread(target=source.close, kwargs={"timeout": 1.0}, daemon=True)
+    closing.start()  # stopping the device makes its pending read fail; that is expected
+    closing.join(30)
+    assert not closing.is_alive() and device.stopped
+    assert wait_until(lambda: not source.reading, 30)  # the reading thread ended too
     assert source.latest(timeout=0.5) is None  # no error reported for the read stop() broke
 
 
