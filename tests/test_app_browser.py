@@ -2,14 +2,16 @@
 
 Chromium draws WebGL in software here (SwiftShader) and its main thread is busy rendering, so
 buttons are pressed from the keyboard (focus, Enter) rather than with synthetic mouse clicks,
-which Playwright cannot deliver reliably to a page that never idles. The run also writes the
-README's screenshot of the debugger mid-tracking to static/debugger.png.
+which Playwright cannot deliver reliably to a page that never idles. The screenshot of the
+debugger mid-tracking goes to a temporary folder; with TOFMOCAP_README_SCREENSHOT=1 (what
+`bash scripts/screenshot.sh` sets) it replaces the README's, static/debugger.png.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import os
 import queue
 import signal
 import subprocess
@@ -36,7 +38,7 @@ pytestmark = pytest.mark.browser
 WALK = RECORDINGS / "walk.npz"
 
 LAYER_NODES = ("/world/cloud", "/world/body/mesh", "/world/hypotheses", "/world/detections")
-SCREENSHOT = REPO / "static" / "debugger.png"
+README_SCREENSHOT = REPO / "static" / "debugger.png"
 MESH_KEY = "\u0000/world/body/mesh"
 POLL = 100  # ms: poll on a timer, not on animation frames, which a software-rendered page draws few of
 SMALL = {"width": 960, "height": 640}  # pages render in software: small, except for the screenshot
@@ -189,7 +191,7 @@ def test_parameter_slider_changes_the_tracker(page, live) -> None:
     assert wait_until(lambda: tracker() is not None and tracker().search.max_passes == 2, 120)
 
 
-def test_screenshot_shows_the_body(page, live) -> None:
+def test_screenshot_shows_the_body(page, live, tmp_path: Path) -> None:
     debugger, _ = live
     for close in page.locator(".mantine-Notification-closeButton").all():
         close.dispatch_event("click")  # the "software WebGL" warning would cover the scene
@@ -202,9 +204,10 @@ def test_screenshot_shows_the_body(page, live) -> None:
         polling=POLL,
     )
     time.sleep(2.0)  # a few frames of software rendering
-    SCREENSHOT.parent.mkdir(exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
-    with_body = np.asarray(Image.open(SCREENSHOT).convert("RGB"), np.int16)
+    readme = os.environ.get("TOFMOCAP_README_SCREENSHOT") == "1"  # only when asked: a tracked file
+    screenshot = README_SCREENSHOT if readme else tmp_path / "debugger.png"
+    page.screenshot(path=str(screenshot))
+    with_body = np.asarray(Image.open(screenshot).convert("RGB"), np.int16)
     debugger.layer_boxes["body mesh"].value = False
     try:
         page.wait_for_function(
