@@ -84,8 +84,8 @@ def test_no_floor_in_view_gives_no_setup() -> None:
 
 
 def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Path, capsys) -> None:
-    from tracker.io.results import TrackResult, save_result
     from tracker.__main__ import main
+    from tracker.io.results import TrackResult, save_result
 
     scene = Scene(camera_height_m=1.5, camera_tilt_deg=12.0, subject_distance_m=3.0, wall_distance_m=4.8)
     still_recording(tmp_path / "rec.npz", scene, 3, seed=2, sensor=SENSOR, fine=False)

@@ -11,6 +11,7 @@ from helpers import CAMERA, INTR, RECORDINGS, REPO, SENSOR
 
 from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
+from tracker.io.results import load_result
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.depth import DepthLikelihood
 from tracker.likelihood.render import ErrorModel
@@ -19,7 +20,6 @@ from tracker.model.skeleton import LOWER, N_DOF, UPPER, dof_index
 from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
 from tracker.search.climb import hill_climb
 from tracker.search.prior import log_prior, predict
-from tracker.track import track_recording
 
 
 @pytest.fixture(scope="module")
@@ -135,21 +135,35 @@ def fast_params() -> TrackerParams:
     )
 
 
-def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(tmp_path: Path, model, renderer) -> None:
-    path = tmp_path / "leaving.npz"
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tracker", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def leaving(tmp_path_factory: pytest.TempPathFactory, model, renderer) -> tuple[Path, Path, np.ndarray]:
+    """The leaving recording tracked once, by `python -m tracker track` (which runs
+    track_recording): (recording, result, ground truth) for the tests of what the track holds."""
+    folder = tmp_path_factory.mktemp("leaving")
+    path = folder / "leaving.npz"
     gt = make_leaving_recording(path, model, renderer)
-    result = track_recording(load_recording(path), fast_params())
+    params = folder / "p.json"
+    params.write_text(fast_params().to_json())
+    out = folder / "result.npz"
+    p = run_cli("track", str(path), "--out", str(out), "--params", str(params), "--quiet")
+    assert p.returncode == 0, p.stderr
+    return path, out, gt
+
+
+def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(leaving) -> None:
+    _, out, gt = leaving
+    result = load_result(out)
     assert np.isnan(result.joints[6:10]).all()
     assert np.isfinite(result.joints[:6]).all() and np.isfinite(result.joints[10:]).all()
     err = np.linalg.norm(result.joints - gt, axis=2)
     assert np.nanmean(err[:6]) < 0.06
     assert np.nanmean(err[11:]) < 0.06  # started again once the person came back
     assert list(result.extras["status"][5:11]) == ["tracking"] + ["no_subject"] * 4 + ["started"]
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tracker", *args], capture_output=True, text=True,
-                          cwd=REPO, timeout=300)
 
 
 def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
@@ -166,14 +180,8 @@ def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
     assert p.returncode == 2 and "max_passes" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-def test_cli_track_and_evaluate_a_short_recording(tmp_path: Path, model, renderer) -> None:
-    path = tmp_path / "leaving.npz"
-    make_leaving_recording(path, model, renderer)
-    params = tmp_path / "p.json"
-    params.write_text(fast_params().to_json())
-    out = tmp_path / "result.npz"
-    p = run_cli("track", str(path), "--out", str(out), "--params", str(params), "--quiet")
-    assert p.returncode == 0, p.stderr
+def test_cli_track_and_evaluate_a_short_recording(leaving) -> None:
+    path, out, _ = leaving
     p = run_cli("evaluate", str(out), str(path), "--json")
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)
