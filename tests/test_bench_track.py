@@ -101,7 +101,8 @@ def test_speed_bench_rows_and_table() -> None:
     assert _merged({"a": 1, "g": {"x": 1, "y": 2}}, {"g": {"y": 3}}) == {"a": 1, "g": {"x": 1, "y": 3}}
     rec = _first(load_recording(RECORDINGS / "walk.npz"), 3)
     assert len(rec) == 3
-    rows = tracker_rates({"walk": rec}, TrackerParams(), {"model-based only": {"evidence": {"use": False}}})
+    quick_start = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0}})
+    rows = tracker_rates({"walk": rec}, quick_start, {"model-based only": {"evidence": {"use": False}}})
     (row,) = rows
     assert row["frames"] == 3 and row["hypotheses_per_frame"] > 100
     # Rates only: which is faster, the start or a tracked frame, is for the benchmark to measure.
