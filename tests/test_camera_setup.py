@@ -1,5 +1,6 @@
 """Camera set-up: floor, height, tilt and roll from the first frames; turned images; floor frame."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -117,8 +118,10 @@ def test_track_turns_a_portrait_camera_upright_and_writes_the_floor_frame(tmp_pa
 
     rec = _recording(tmp_path, 1.0, 0.0, 1, 3.0)
     out, csv = tmp_path / "res.npz", tmp_path / "floor.csv"
+    quick_start = tmp_path / "quick.json"  # no body fit, no limb restarts: the turn is what is tested
+    quick_start.write_text(json.dumps({"init": {"fit_body": False, "limb_restarts": 0}}))
     assert main(["track", str(tmp_path / "still.npz"), "--out", str(out), "--floor-frame", str(csv),
-                 "--quiet"]) == 0  # fmt: skip
+                 "--params", str(quick_start), "--quiet"]) == 0  # fmt: skip
     words = capsys.readouterr().out.split()
     assert words[words.index("rolled") + 1] in ("89.9", "90.0", "90.1"), words
     result = load_result(out)
