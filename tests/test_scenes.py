@@ -33,8 +33,10 @@ from tracker.model.body import BodyModel
 from tracker.params import TrackerParams
 from tracker.track import track_recording
 
-FAST = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 600}}
-# The scenes whose scores are not asserted: no limb restarts at their starts, no recovery either.
+# No limb restarts at the starts (tests/test_limb_poses.py covers them): the swaying subject's
+# limbs are found without, and the two starts of each asserted scene cost half as much.
+FAST = {"init": {"fit_body": False, "limb_restarts": 0}, "search": {"max_passes": 1, "max_hypotheses": 600}}
+# The scenes whose scores are not asserted: a smaller budget, no recovery either.
 LIGHT = {"init": {"fit_body": False, "limb_restarts": 0},
          "search": {"max_passes": 1, "max_hypotheses": 250, "recover_px": 0}}
 FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 4
