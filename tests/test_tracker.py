@@ -216,7 +216,10 @@ def test_search_scores_are_the_objective_of_the_states_they_name(monkeypatch: py
 
     monkeypatch.setattr(tracker_module, "hill_climb", checked_climb)
     rec = load_recording(RECORDINGS / "walk.npz")
-    tracker = tracker_module.Tracker(TrackerParams())
+    # The default search (moving parts drawn alone, cropped tiles) after a start without the body
+    # fit and the limb restarts, whose climbs are the same kind and would only add time.
+    quick_start = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0}})
+    tracker = tracker_module.Tracker(quick_start)
     for i in range(2):  # the automatic start (several climbs) and one tracked frame
         tracker.step(rec.frame(i))
     tracker.close()
