@@ -130,7 +130,7 @@ def make_leaving_recording(path: Path, model: BodyModel, renderer) -> np.ndarray
 
 def fast_params() -> TrackerParams:
     return TrackerParams(
-        init=InitParams(fit_body=False),
+        init=InitParams(fit_body=False, limb_restarts=0),  # arms near standing: no limb to find again
         search=SearchParams(max_passes=2, max_hypotheses=1500),
     )
 
