@@ -127,6 +127,7 @@ def extremes(handle: Any) -> list[Any]:
 
 
 CHEAPEST = {"init": {"fit_body": False, "limb_restarts": 0}, "detect": False, "render_batch": 1,
+            "render_processes": 1,  # no helper processes to start for each new session
             "search": {"max_passes": 1, "max_hypotheses": 100, "coarse_points": 2, "fine_points": 0,
                        "keep_best": 1, "limb_poses": False, "recover_px": 0},
             "likelihood": {"downsample": 4, "window": 3, "truncation_m": 0.02}}  # fmt: skip
