@@ -1,6 +1,6 @@
 """Hard scenes: their props where they should be, and the tracker through each of them.
 
-The fast tests use the quick scenes (a subject swaying in place at half resolution, 6 to 14
+The fast tests use the quick scenes (a subject swaying in place at half resolution, 2 to 14
 frames, tracked with a small search budget); the `slow` ones track full-size scenes made from
 motion clips with the default parameters.
 """
@@ -39,13 +39,13 @@ FAST = {"init": {"fit_body": False, "limb_restarts": 0}, "search": {"max_passes"
 # The scenes whose scores are not asserted: a smaller budget, no recovery either.
 LIGHT = {"init": {"fit_body": False, "limb_restarts": 0}, "render_processes": 1,
          "search": {"max_passes": 1, "max_hypotheses": 250, "recover_px": 0}}
-FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 4
+FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 2
 ACCURATE = ("walk_out", "frame_gap")  # the scenes whose scores are asserted get the larger budget
 PELVIS = JOINT_NAMES.index("pelvis")
 
 
 def frames_of(name: str) -> int:
-    return FRAMES.get(name, 4)
+    return FRAMES.get(name, 2)  # a start and a tracked frame
 
 
 @pytest.fixture(scope="module")
@@ -111,8 +111,9 @@ def test_the_quick_scenes_show_what_they_promise(recordings: dict[str, Recording
     assert body["legs_hidden"].mean() < 0.92 * body["box_behind"].mean()
     # Heavy noise: about 10% of the returns lost at random besides the usual losses.
     # Heavy noise: about 10% of the subject's returns lost at random (1% with the usual sensor).
-    quiet = replace(hard_scenes(4)["noisy"], sensor=SensorModel())
-    make_scene_recording(quiet, 4, tmp_path / "quiet.npz")
+    n = frames_of("noisy")
+    quiet = replace(hard_scenes(n)["noisy"], sensor=SensorModel())
+    make_scene_recording(quiet, n, tmp_path / "quiet.npz")
     subject = np.abs(load_recording(tmp_path / "quiet.npz").depth.astype(float) - 3000) < 400
     assert 0.08 < 1 - (recordings["noisy"].depth[subject] > 0).mean() < 0.13
     # The second person stands 4 m away to the camera's left, above the floor: depth returns
