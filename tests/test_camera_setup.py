@@ -1,5 +1,6 @@
 """Camera set-up: floor, height, tilt and roll from the first frames; turned images; floor frame."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -84,8 +85,8 @@ def test_no_floor_in_view_gives_no_setup() -> None:
 
 
 def test_the_command_prints_the_setup_and_writes_floor_frame_joints(tmp_path: Path, capsys) -> None:
+    from tracker.__main__ import main
     from tracker.io.results import TrackResult, save_result
-    from tracker.observe.camera_setup import main
 
     scene = Scene(camera_height_m=1.5, camera_tilt_deg=12.0, subject_distance_m=3.0, wall_distance_m=4.8)
     still_recording(tmp_path / "rec.npz", scene, 3, seed=2, sensor=SENSOR, fine=False)
@@ -117,8 +118,10 @@ def test_track_turns_a_portrait_camera_upright_and_writes_the_floor_frame(tmp_pa
 
     rec = _recording(tmp_path, 1.0, 0.0, 1, 3.0)
     out, csv = tmp_path / "res.npz", tmp_path / "floor.csv"
+    quick_start = tmp_path / "quick.json"  # no body fit, no limb restarts: the turn is what is tested
+    quick_start.write_text(json.dumps({"init": {"fit_body": False, "limb_restarts": 0}}))
     assert main(["track", str(tmp_path / "still.npz"), "--out", str(out), "--floor-frame", str(csv),
-                 "--quiet"]) == 0  # fmt: skip
+                 "--params", str(quick_start), "--quiet"]) == 0  # fmt: skip
     words = capsys.readouterr().out.split()
     assert words[words.index("rolled") + 1] in ("89.9", "90.0", "90.1"), words
     result = load_result(out)

@@ -1,6 +1,6 @@
 """Hard scenes: their props where they should be, and the tracker through each of them.
 
-The fast tests use the quick scenes (a subject swaying in place at half resolution, 6 to 14
+The fast tests use the quick scenes (a subject swaying in place at half resolution, 2 to 14
 frames, tracked with a small search budget); the `slow` ones track full-size scenes made from
 motion clips with the default parameters.
 """
@@ -8,7 +8,6 @@ motion clips with the default parameters.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,19 +33,19 @@ from tracker.model.body import BodyModel
 from tracker.params import TrackerParams
 from tracker.track import track_recording
 
-REPO = Path(__file__).resolve().parents[1]
-MOTION_DIR = Path(os.environ.get("MOTION_DIR", REPO.parent / "shared" / "motion"))
-FAST = {"init": {"fit_body": False}, "search": {"max_passes": 1, "max_hypotheses": 600}}
-# The scenes whose scores are not asserted: no limb restarts at their starts, no recovery either.
-LIGHT = {"init": {"fit_body": False, "limb_restarts": 0},
+# No limb restarts at the starts (tests/test_limb_poses.py covers them): the swaying subject's
+# limbs are found without, and the two starts of each asserted scene cost half as much.
+FAST = {"init": {"fit_body": False, "limb_restarts": 0}, "search": {"max_passes": 1, "max_hypotheses": 600}}
+# The scenes whose scores are not asserted: a smaller budget, no recovery either.
+LIGHT = {"init": {"fit_body": False, "limb_restarts": 0}, "render_processes": 1,
          "search": {"max_passes": 1, "max_hypotheses": 250, "recover_px": 0}}
-FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 4
+FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 2
 ACCURATE = ("walk_out", "frame_gap")  # the scenes whose scores are asserted get the larger budget
 PELVIS = JOINT_NAMES.index("pelvis")
 
 
 def frames_of(name: str) -> int:
-    return FRAMES.get(name, 4)
+    return FRAMES.get(name, 2)  # a start and a tracked frame
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +111,9 @@ def test_the_quick_scenes_show_what_they_promise(recordings: dict[str, Recording
     assert body["legs_hidden"].mean() < 0.92 * body["box_behind"].mean()
     # Heavy noise: about 10% of the returns lost at random besides the usual losses.
     # Heavy noise: about 10% of the subject's returns lost at random (1% with the usual sensor).
-    quiet = replace(hard_scenes(4)["noisy"], sensor=SensorModel())
-    make_scene_recording(quiet, 4, tmp_path / "quiet.npz")
+    n = frames_of("noisy")
+    quiet = replace(hard_scenes(n)["noisy"], sensor=SensorModel())
+    make_scene_recording(quiet, n, tmp_path / "quiet.npz")
     subject = np.abs(load_recording(tmp_path / "quiet.npz").depth.astype(float) - 3000) < 400
     assert 0.08 < 1 - (recordings["noisy"].depth[subject] > 0).mean() < 0.13
     # The second person stands 4 m away to the camera's left, above the floor: depth returns
@@ -241,11 +241,9 @@ def test_the_bench_command_refuses_an_unknown_scene(tmp_path: Path, capsys: pyte
 
 
 @pytest.mark.slow
-def test_full_size_scenes_with_the_default_parameters(tmp_path: Path) -> None:
+def test_full_size_scenes_with_the_default_parameters(tmp_path: Path, motion_dir: Path) -> None:
     """The benchmark itself (`python -m tracker.bench.scenes`, 50 frames a scene, about an hour)."""
-    if not MOTION_DIR.is_dir():
-        pytest.fail(f"no motion clips at {MOTION_DIR}; set MOTION_DIR to shared/motion")
-    rows = {r["scene"]: r for r in run_scene_bench(tmp_path, TrackerParams(), 50, MOTION_DIR)["rows"]}
+    rows = {r["scene"]: r for r in run_scene_bench(tmp_path, TrackerParams(), 50, motion_dir)["rows"]}
     assert len(rows) == len(hard_scenes(50))
     assert all(r["rows_while_out_of_view"] == 0 for r in rows.values())
     walk_out = rows["walk_out"]

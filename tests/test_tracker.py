@@ -7,30 +7,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import CAMERA, INTR, RECORDINGS, REPO, SENSOR
 
-from tracker.bench.synth import Scene, SensorModel, plane_depths
-from tracker.io.recording import JOINT_NAMES, Intrinsics, load_recording, save_recording
+from tracker.bench.synth import Scene, plane_depths
+from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
+from tracker.io.results import load_result
 from tracker.likelihood.backends import make_renderer
 from tracker.likelihood.depth import DepthLikelihood
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.limb_poses import LIMB_LIBRARY
 from tracker.model.skeleton import BODY_CHAIN, LOWER, N_DOF, UPPER, dof_index
 from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
 from tracker.search.climb import hill_climb
 from tracker.search.prior import log_prior, predict
-from tracker.track import track_recording
-
-REPO = Path(__file__).resolve().parents[1]
-SENSOR = SensorModel()
-FX, FY, CX, CY = SENSOR.intrinsics()
-INTR = Intrinsics(FX, FY, CX, CY, SENSOR.width, SENSOR.height)
-CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
-
-
-@pytest.fixture(scope="module")
-def model() -> BodyModel:
-    return BodyModel()
 
 
 @pytest.fixture(scope="module")
@@ -138,15 +128,34 @@ def make_leaving_recording(path: Path, model: BodyModel, renderer) -> np.ndarray
 
 def fast_params() -> TrackerParams:
     return TrackerParams(
-        init=InitParams(fit_body=False),
+        init=InitParams(fit_body=False, limb_restarts=0),  # arms near standing: no limb to find again
         search=SearchParams(max_passes=2, max_hypotheses=1500),
     )
 
 
-def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(tmp_path: Path, model, renderer) -> None:
-    path = tmp_path / "leaving.npz"
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "tracker", *args], capture_output=True, text=True,
+                          cwd=REPO, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def leaving(tmp_path_factory: pytest.TempPathFactory, model, renderer) -> tuple[Path, Path, np.ndarray]:
+    """The leaving recording tracked once, by `python -m tracker track` (which runs
+    track_recording): (recording, result, ground truth) for the tests of what the track holds."""
+    folder = tmp_path_factory.mktemp("leaving")
+    path = folder / "leaving.npz"
     gt = make_leaving_recording(path, model, renderer)
-    result = track_recording(load_recording(path), fast_params())
+    params = folder / "p.json"
+    params.write_text(fast_params().to_json())
+    out = folder / "result.npz"
+    p = run_cli("track", str(path), "--out", str(out), "--params", str(params), "--quiet")
+    assert p.returncode == 0, p.stderr
+    return path, out, gt
+
+
+def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(leaving) -> None:
+    _, out, gt = leaving
+    result = load_result(out)
     assert np.isnan(result.joints[6:10]).all()
     assert np.isfinite(result.joints[:6]).all() and np.isfinite(result.joints[10:]).all()
     err = np.linalg.norm(result.joints - gt, axis=2)
@@ -155,14 +164,9 @@ def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(tmp_path: Path, 
     assert list(result.extras["status"][5:11]) == ["tracking"] + ["no_subject"] * 4 + ["started"]
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tracker", *args], capture_output=True, text=True,
-                          cwd=REPO, timeout=300)
-
-
 def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
     bad = tmp_path / "cut.npz"
-    bad.write_bytes((REPO / "recordings" / "reach.npz").read_bytes()[:5000])
+    bad.write_bytes((RECORDINGS / "reach.npz").read_bytes()[:5000])
     out = tmp_path / "result.npz"
     p = run_cli("track", str(bad), "--out", str(out), "--quiet")
     assert p.returncode == 2
@@ -170,18 +174,12 @@ def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
     assert not out.exists()
     params = tmp_path / "p.json"
     params.write_text('{"search": {"max_passes": 0}}')
-    p = run_cli("track", str(REPO / "recordings" / "reach.npz"), "--out", str(out), "--params", str(params))
+    p = run_cli("track", str(RECORDINGS / "reach.npz"), "--out", str(out), "--params", str(params))
     assert p.returncode == 2 and "max_passes" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
-def test_cli_track_and_evaluate_a_short_recording(tmp_path: Path, model, renderer) -> None:
-    path = tmp_path / "leaving.npz"
-    make_leaving_recording(path, model, renderer)
-    params = tmp_path / "p.json"
-    params.write_text(fast_params().to_json())
-    out = tmp_path / "result.npz"
-    p = run_cli("track", str(path), "--out", str(out), "--params", str(params), "--quiet")
-    assert p.returncode == 0, p.stderr
+def test_cli_track_and_evaluate_a_short_recording(leaving) -> None:
+    path, out, _ = leaving
     p = run_cli("evaluate", str(out), str(path), "--json")
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)
@@ -215,8 +213,11 @@ def test_search_scores_are_the_objective_of_the_states_they_name(monkeypatch: py
         return result
 
     monkeypatch.setattr(tracker_module, "hill_climb", checked_climb)
-    rec = load_recording(Path(__file__).resolve().parents[1] / "recordings" / "walk.npz")
-    tracker = tracker_module.Tracker(TrackerParams())
+    rec = load_recording(RECORDINGS / "walk.npz")
+    # The default search (moving parts drawn alone, cropped tiles) after a start without the body
+    # fit and the limb restarts, whose climbs are the same kind and would only add time.
+    quick_start = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0}})
+    tracker = tracker_module.Tracker(quick_start)
     for i in range(2):  # the automatic start (several climbs) and one tracked frame
         tracker.step(rec.frame(i))
     tracker.close()
