@@ -19,7 +19,6 @@ from app.bench import save_first_frames
 from app.session import Session
 from tracker.bench.synth import SensorModel
 from tracker.io.recording import Intrinsics, Recording, load_recording, save_recording
-from tracker.likelihood.render import Camera
 
 REPO = Path(__file__).resolve().parents[1]
 RECORDINGS = REPO / "recordings"  # the bundled recordings (walk, reach, jumps)
@@ -30,8 +29,7 @@ MOTION_DIR = Path(os.environ.get("MOTION_DIR") or SHARED / "motion")
 SENSOR = SensorModel()  # the simulated SR4000 at 176 x 144
 FX, FY, CX, CY = SENSOR.intrinsics()
 INTR = Intrinsics(FX, FY, CX, CY, SENSOR.width, SENSOR.height)
-CAMERA = Camera(SENSOR.width, SENSOR.height, FX, FY, CX, CY)
-RENDER_CAMERA = Camera(176, 144, 220.0, 220.0, 87.5, 71.5)  # 43.6 degrees horizontal field of view
+RENDER_CAMERA = Intrinsics(220.0, 220.0, 87.5, 71.5, 176, 144)  # 43.6 degrees horizontal field of view
 
 
 class LeavesAMark:

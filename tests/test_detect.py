@@ -13,7 +13,7 @@ from helpers import INTR, RECORDINGS
 from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, Frame, Intrinsics, load_recording
 from tracker.likelihood.backends import make_renderer
-from tracker.likelihood.render import Camera, ErrorModel
+from tracker.likelihood.render import ErrorModel
 from tracker.model.body import BodyModel
 from tracker.model.skeleton import PARTS, dof_index
 from tracker.observe import detect
@@ -42,13 +42,12 @@ def tips(model: BodyModel, state: np.ndarray) -> np.ndarray:
 
 def render(model: BodyModel, state: np.ndarray, k: Intrinsics, scene: Scene | None = None) -> np.ndarray:
     """Depth (H, W) metres of the body alone, or in front of a scene's floor and wall."""
-    camera = Camera(k.width, k.height, k.fx, k.fy, k.cx, k.cy)
-    with make_renderer(camera, ErrorModel(), "gl", batch=1) as renderer:
+    with make_renderer(k, ErrorModel(), "gl", batch=1) as renderer:
         renderer.set_mesh(model.tracking_mesh)
         body = renderer.render_depth(model.skin_matrices(state[None]))[0]
     if scene is None:
         return body.astype(np.float32)
-    room = plane_depths(scene, camera)
+    room = plane_depths(scene, k)
     return np.where((body > 0) & ((body < room) | (room == 0)), body, room).astype(np.float32)
 
 

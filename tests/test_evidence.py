@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from helpers import CAMERA, INTR
+from helpers import INTR
 
 from tracker.evidence.association import associate, matched_support, support
 from tracker.evidence.propagate import (
@@ -58,7 +58,7 @@ class _Scene:
     """A rendered frame of a known pose and a tracker's climb over one limb."""
 
     def __init__(self, model: BodyModel, truth: np.ndarray) -> None:
-        renderer = make_renderer(CAMERA, ErrorModel(), "gl", batch=16)
+        renderer = make_renderer(INTR, ErrorModel(), "gl", batch=16)
         renderer.set_mesh(model.display_mesh)
         observed = renderer.render_depth(model.skin_matrices(truth[None]))[0]
         renderer.close()

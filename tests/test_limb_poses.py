@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import CAMERA, SENSOR
+from helpers import INTR, SENSOR
 
 from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
@@ -57,11 +57,11 @@ def raised_arm_recording(path: Path, frames: int = 1) -> np.ndarray:
     state = model.standing_state(position=(0.0, 0.07, 3.2), yaw=0.2)
     for name, value in {"r_shoulder.rx": -1.5, "r_elbow.flex": 1.5, "r_elbow.twist": 1.2}.items():
         state[dof_index(name)] = value
-    renderer = make_renderer(CAMERA, ErrorModel(), "gl", batch=1)
+    renderer = make_renderer(INTR, ErrorModel(), "gl", batch=1)
     renderer.set_mesh(model.display_mesh)
     body = renderer.render_depth(model.skin_matrices(state[None]))[0]
     renderer.close()
-    background = plane_depths(Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5), CAMERA)
+    background = plane_depths(Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5), INTR)
     depth = np.where((body > 0) & (body < background), body, background)
     gt = model.joints(state[None]).astype(np.float32)
     depths = np.repeat(np.round(depth * 1000).astype(np.uint16)[None], frames, axis=0)

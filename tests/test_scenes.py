@@ -26,9 +26,8 @@ from tracker.bench.synth import (
     render_recording,
     sway_motion,
 )
-from tracker.io.recording import JOINT_NAMES, Recording, load_recording, save_recording
+from tracker.io.recording import JOINT_NAMES, Intrinsics, Recording, load_recording, save_recording
 from tracker.io.results import TrackResult
-from tracker.likelihood.render import Camera
 from tracker.model.body import BodyModel
 from tracker.params import TrackerParams
 from tracker.track import track_recording
@@ -69,7 +68,7 @@ def tracked(recordings: dict[str, Recording]) -> dict[str, TrackResult]:
 
 
 def test_a_box_is_drawn_at_its_front_face() -> None:
-    camera = Camera(64, 48, 50.0, 50.0, 31.5, 23.5)
+    camera = Intrinsics(50.0, 50.0, 31.5, 23.5, 64, 48)
     scene = Scene(camera_height_m=1.0, camera_tilt_deg=0.0)
     box = Box(lateral_m=0.5, distance_m=3.0, width_m=0.4, height_m=1.2, depth_m=0.6, bottom_m=0.2)
     z = box_depths((box,), scene, camera)

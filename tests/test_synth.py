@@ -5,14 +5,13 @@ import pytest
 from helpers import RECORDINGS
 
 from tracker.bench.synth import BUNDLED, Scene, SensorModel, measure, plane_depths
-from tracker.io.recording import load_recording
-from tracker.likelihood.render import Camera
+from tracker.io.recording import Intrinsics, load_recording
 
 
-def hi_camera(sensor: SensorModel) -> Camera:
+def hi_camera(sensor: SensorModel) -> Intrinsics:
     fx, fy, cx, cy = sensor.intrinsics()
     s = sensor.supersample
-    return Camera(sensor.width * s, sensor.height * s, fx * s, fy * s, cx * s + 1, cy * s + 1)
+    return Intrinsics(fx * s, fy * s, cx * s + 1, cy * s + 1, sensor.width * s, sensor.height * s)
 
 
 def test_intrinsics_match_the_sr4000_field_of_view() -> None:
@@ -62,7 +61,7 @@ def test_no_return_beyond_five_metres_and_flying_pixels_at_edges() -> None:
 def test_floor_and_wall_of_the_scene() -> None:
     sensor = SensorModel()
     fx, fy, cx, cy = sensor.intrinsics()
-    cam = Camera(sensor.width, sensor.height, fx, fy, cx, cy)
+    cam = Intrinsics(fx, fy, cx, cy, sensor.width, sensor.height)
     scene = Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.0)
     z = plane_depths(scene, cam)
     assert np.allclose(z[:60], 4.0)  # above the horizon: the wall, straight ahead

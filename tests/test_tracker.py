@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import CAMERA, INTR, RECORDINGS, REPO, SENSOR
+from helpers import INTR, RECORDINGS, REPO, SENSOR
 
 from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
@@ -25,7 +25,7 @@ from tracker.search.prior import log_prior, predict
 
 @pytest.fixture(scope="module")
 def renderer(model: BodyModel):
-    r = make_renderer(CAMERA, ErrorModel(), "gl", batch=16)
+    r = make_renderer(INTR, ErrorModel(), "gl", batch=16)
     r.set_mesh(model.display_mesh)
     yield r
     r.close()
@@ -107,7 +107,7 @@ def test_likelihood_counts_both_kinds_of_mismatch(model: BodyModel, renderer) ->
 def make_leaving_recording(path: Path, model: BodyModel, renderer) -> np.ndarray:
     """A person standing, stepping out of view (frames 6-9), coming back; floor and wall."""
     scene = Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5)
-    background = plane_depths(scene, CAMERA)
+    background = plane_depths(scene, INTR)
     n = 16
     states = np.repeat(model.standing_state(position=(0.0, 0.07, 3.0))[None], n, axis=0)
     states[:, dof_index("l_shoulder.rz")] += 0.3 * np.sin(np.arange(n) / 3)
