@@ -65,11 +65,11 @@ class ReplayingTracker(Tracker):
         own = super()._associate(lik, detections, result, prior_fn, timings, image_size, evidence)
         truth = None if self._frame is None else self._frame.gt_joints
         if evidence is None and detections and truth is not None:
-            row = {"frame": self._frame.index, "climb": self._judge(result.state, truth),
+            row = {"frame": self._frame.index, "climb": self._scored(result.state, truth),
                    "variants": {}}
             for name, ep in self.variants.items():
                 out = super()._associate(lik, detections, result, prior_fn, {}, image_size, ep)
-                judged = self._judge(out.state, truth)
+                judged = self._scored(out.state, truth)
                 judged.update(tried=sum(len(o.proposals) for o in out.outcomes),
                               accepted=sum(o.status == "accepted" for o in out.outcomes),
                               hypotheses=out.hypotheses,
@@ -79,7 +79,7 @@ class ReplayingTracker(Tracker):
                 self.rows.append(row)
         return own
 
-    def _judge(self, state: np.ndarray, truth: np.ndarray) -> dict:
+    def _scored(self, state: np.ndarray, truth: np.ndarray) -> dict:
         err_mm = 1000.0 * np.linalg.norm(self.model.joints(state[None])[0] - truth, axis=1)
         known = np.isfinite(err_mm)
         return {"error_mm": round(float(err_mm[known].mean()), 2),
