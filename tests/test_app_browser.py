@@ -109,7 +109,8 @@ def live(tmp_path_factory):
     """An in-process debugger on the bundled walk, paused on frame 0, tracking in the background
     all along the tests (so the screenshot shows it mid-tracking)."""
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    session = Session(load_recording(WALK), TrackerParams.from_dict(FAST))
+    # One render process: the other core stays with the browser, which draws the page in software.
+    session = Session(load_recording(WALK), TrackerParams.from_dict({**FAST, "render_processes": 1}))
     debugger = Debugger(server, session, static_dir=tmp_path_factory.mktemp("static"), fine_mesh=False,
                         autoplay=False)  # fmt: skip
     assert session.wait_for(2, 240), session.error

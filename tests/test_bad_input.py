@@ -74,6 +74,15 @@ def run_track(recording: Path, out: Path, *extra: str) -> subprocess.CompletedPr
     return subprocess.run(command, capture_output=True, text=True, cwd=REPO, timeout=120)
 
 
+def track_in_process(recording: Path, out: Path, *extra: str) -> tuple[int, str, str]:
+    """`main(["track", ...])` with its stderr and stdout captured: the command line without the
+    cost of a new process (the subprocess cases below check the process as a whole)."""
+    err, text = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(text):
+        code = main(["track", str(recording), "--out", str(out), *extra])
+    return code, err.getvalue(), text.getvalue()
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_track_refuses_a_bad_file_with_one_line_and_leaves_the_old_result(tmp_path: Path, case: str) -> None:
     make, word = CASES[case]
@@ -83,11 +92,11 @@ def test_track_refuses_a_bad_file_with_one_line_and_leaves_the_old_result(tmp_pa
     out_dir.mkdir()
     out = out_dir / "R.npz"
     out.write_bytes(OLD_RESULT)
-    p = run_track(bad, out)  # with the progress bar on: it must not add lines
-    lines = p.stderr.strip().splitlines()
-    assert p.returncode == 2, p.stderr
-    assert len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], p.stderr
-    assert str(bad) in lines[0] and p.stdout == ""
+    code, err, text = track_in_process(bad, out)  # with the progress bar on: it must not add lines
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("error: ") and word in lines[0], err
+    assert str(bad) in lines[0] and text == ""
     assert out.read_bytes() == OLD_RESULT and [f.name for f in out_dir.iterdir()] == ["R.npz"]
     assert not mark.exists()
 
@@ -113,14 +122,6 @@ def test_track_accepts_a_single_frame_with_extra_keys(tmp_path: Path) -> None:
     assert list(result.extras["status"]) == ["no_subject"]
 
 
-def track_in_process(recording: Path, out: Path) -> tuple[int, str]:
-    """`main(["track", ...])` with its stderr captured: the command line without a new process."""
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-        code = main(["track", str(recording), "--out", str(out), "--quiet"])
-    return code, err.getvalue()
-
-
 @settings(max_examples=60, deadline=None)
 @given(case=broken_recordings())
 def test_track_on_any_mix_of_good_and_bad_parts(case: tuple[dict[str, Any], str | None]) -> None:
@@ -129,7 +130,7 @@ def test_track_on_any_mix_of_good_and_bad_parts(case: tuple[dict[str, Any], str 
         path = write_raw(Path(folder) / "fuzzed.npz", **changes)
         out = Path(folder) / "R.npz"
         out.write_bytes(OLD_RESULT)
-        code, err = track_in_process(path, out)
+        code, err, _ = track_in_process(path, out, "--quiet")
         if word is None:  # a good file is tracked: one row per frame, nobody in a 6x8 image
             assert code == 0 and err == ""
             result = load_result(out)
