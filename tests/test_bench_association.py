@@ -21,8 +21,9 @@ def test_the_default_replays_the_tracker_and_variants_differ_from_the_same_state
     rec = dataclasses.replace(rec, depth=rec.depth[:n], timestamps=rec.timestamps[:n], amplitude=None,
                               gt_joints=rec.gt_joints[:n])
     params = TrackerParams.from_dict(QUICK_START)
+    # The default holds the root fixed in the climb after propagation (trunk_shift_m 0).
     variants = {"default": {}, "off": {"use": False}, "passes 3": {"climb_passes": 3},
-                "root fixed": {"trunk_shift_m": 0.0}, "root held": {"trunk_shift_m": 0.08}}
+                "root held": {"trunk_shift_m": 0.08}}
     report = run_association_bench(tmp_path, params, {"reach": rec}, variants)
     rows = report["recordings"][0]["rows"]
     assert rows, "the reach recording's first frames have detections the pose does not explain"
@@ -36,7 +37,8 @@ def test_the_default_replays_the_tracker_and_variants_differ_from_the_same_state
     # A third climbing pass climbs more from the same propagated poses.
     assert summary["passes 3"]["hypotheses_per_frame"] > summary["default"]["hypotheses_per_frame"]
     # The root's moves with the limbs held join the limb's climb after propagation.
-    assert summary["root held"]["hypotheses_per_frame"] > summary["root fixed"]["hypotheses_per_frame"]
+    assert TrackerParams().evidence.trunk_shift_m == 0.0
+    assert summary["root held"]["hypotheses_per_frame"] > summary["default"]["hypotheses_per_frame"]
     saved = json.loads((tmp_path / "association.json").read_text())
     assert saved["recordings"][0]["summary"] == report["recordings"][0]["summary"]
     assert "| reach | passes 3 |" in (tmp_path / "association.md").read_text()
