@@ -19,7 +19,8 @@ MIN_CAMERA_HEIGHT_M = 0.2  # `track --camera auto` takes a floor found nearer th
 DEFAULT_EXPORT_FPS = 25.0  # the Stanford ToF rate, used when neither --fps nor --recording says
 
 
-def _load_params(path: str | None) -> TrackerParams:
+def load_params(path: str | None) -> TrackerParams:
+    """The defaults, or the parameter file `path`; a bad file is a UserError (one sentence)."""
     from tracker.params import TrackerParams
 
     try:
@@ -35,7 +36,7 @@ def _cmd_track(args: argparse.Namespace) -> None:
     from tracker.io.results import save_result
     from tracker.track import track_recording
 
-    params = _load_params(args.params)
+    params = load_params(args.params)
     rec = load_recording(args.recording)
     setup = None
     if args.camera == "auto":

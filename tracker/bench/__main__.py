@@ -14,6 +14,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from tracker.__main__ import UserError, load_params
 from tracker.bench.report import DOCS_BENCHMARKS, DocsTarget
 from tracker.io.recording import RecordingError
 from tracker.params import TrackerParams
@@ -21,17 +22,6 @@ from tracker.params import TrackerParams
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
 BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh")
-
-
-class UserError(Exception):
-    """A problem with the user's input, reported as one sentence."""
-
-
-def _load_params(path: str | None) -> TrackerParams:
-    try:
-        return TrackerParams() if path is None else TrackerParams.from_file(path)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
 
 
 def _cmd_generate(args: argparse.Namespace) -> None:
@@ -57,7 +47,6 @@ def _cmd_generate(args: argparse.Namespace) -> None:
 def _variant(text: str) -> tuple[str, dict]:
     """`NAME=JSON` of `bench association --variant` -> (name, evidence changes), checked."""
     from tracker.bench.association import variant_params
-    from tracker.params import TrackerParams
 
     name, sep, changes = text.partition("=")
     try:
@@ -91,12 +80,12 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     elif args.what == "scenes":
         from tracker.bench.scenes import run_scene_bench
 
-        result = run_scene_bench(out_dir, _load_params(args.params), frames=args.frames,
+        result = run_scene_bench(out_dir, load_params(args.params), frames=args.frames,
                                  motion_dir=Path(args.motion_dir), docs=docs)
     elif args.what == "quality":
         from tracker.bench.quality import markdown, run_quality_bench
 
-        result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), _load_params(args.params),
+        result = run_quality_bench(out_dir / "quality", Path(args.motion_dir), load_params(args.params),
                                    docs=docs)
         print(markdown(result))
     elif args.what == "association":
@@ -107,7 +96,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
             raise UserError("bench association needs --recording R.npz (with ground truth)")
         variants = dict(_variant(v) for v in args.variant) if args.variant else None
         recordings = {Path(r).stem: load_recording(r) for r in args.recording}
-        result = run_association_bench(out_dir, _load_params(args.params), recordings, variants, docs=docs)
+        result = run_association_bench(out_dir, load_params(args.params), recordings, variants, docs=docs)
     elif args.what == "mesh":
         from tracker.bench.mesh import run_mesh_bench
 
@@ -115,7 +104,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
     elif args.what == "speed":
         from tracker.bench.speed import run_speed_bench
 
-        result = run_speed_bench(out_dir, _load_params(args.params), frames=args.frames,
+        result = run_speed_bench(out_dir, load_params(args.params), frames=args.frames,
                                  seconds=args.seconds,
                                  recordings=[Path(r) for r in args.recording] if args.recording else None,
                                  docs=docs)
@@ -130,7 +119,7 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
             result = merge_compare(out_dir, [Path(d) for d in args.merge], docs=docs)
         else:
-            result = run_track_bench(motion_dir, out_dir, _load_params(args.params),
+            result = run_track_bench(motion_dir, out_dir, load_params(args.params),
                                      seconds=args.clip_seconds, clips=args.clip, compare=args.compare,
                                      noise_seeds=args.noise_seeds, docs=docs)
     if args.json:
