@@ -10,6 +10,7 @@ import numpy as np
 
 from tracker.io.recording import JOINT_NAMES
 from tracker.model.mesh import build_mesh
+from tracker.model.proxy import BodyProxy, fit_proxy
 from tracker.model.shape import BodyShape
 from tracker.model.skeleton import (
     ARM_REST_ANGLE,
@@ -47,6 +48,11 @@ class BodyModel:
     def tracking_mesh(self) -> SkinnedMesh:
         """The coarse mesh the likelihood renders (~3,000 triangles, or `tracking_faces`)."""
         return build_mesh(self.shape, "tracking", self.tracking_faces)
+
+    @cached_property
+    def proxy(self) -> BodyProxy:
+        """The tracking mesh as one capsule per part, for point-to-body distances."""
+        return fit_proxy(self.tracking_mesh, self.n_parts)
 
     @cached_property
     def display_mesh(self) -> SkinnedMesh:
