@@ -105,19 +105,19 @@ def test_likelihood_counts_both_kinds_of_mismatch(model: BodyModel, renderer) ->
 
 
 def make_leaving_recording(path: Path, model: BodyModel, renderer) -> np.ndarray:
-    """A person standing, stepping out of view (frames 6-9), coming back; floor and wall."""
+    """A person standing, stepping out of view (frames 4-6), coming back; floor and wall."""
     scene = Scene(camera_height_m=1.0, camera_tilt_deg=0.0, wall_distance_m=4.5)
     background = plane_depths(scene, INTR)
-    n = 16
+    n = 12
     states = np.repeat(model.standing_state(position=(0.0, 0.07, 3.0))[None], n, axis=0)
     states[:, dof_index("l_shoulder.rz")] += 0.3 * np.sin(np.arange(n) / 3)
-    states[6:10, 0] = 4.0  # far off to the side: out of the image
+    states[4:7, 0] = 4.0  # far off to the side: out of the image
     body = renderer.render_depth(model.skin_matrices(states))
     depth = np.where((body > 0) & (body < background), body, background)
     rng = np.random.default_rng(3)
     noisy = depth + rng.normal(0, 0.004, depth.shape) * (depth > 0)
     gt = model.joints(states).astype(np.float32)
-    gt[6:10] = np.nan
+    gt[4:7] = np.nan
     save_recording(
         path, depth=np.round(noisy * 1000).astype(np.uint16), intrinsics=SENSOR.intrinsics(),
         timestamps=np.arange(n) / 25.0, meta={"sensor": "test", "fps": 25.0, "source": "test"},
@@ -156,12 +156,12 @@ def leaving(tmp_path_factory: pytest.TempPathFactory, model, renderer) -> tuple[
 def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(leaving) -> None:
     _, out, gt = leaving
     result = load_result(out)
-    assert np.isnan(result.joints[6:10]).all()
-    assert np.isfinite(result.joints[:6]).all() and np.isfinite(result.joints[10:]).all()
+    assert np.isnan(result.joints[4:7]).all()
+    assert np.isfinite(result.joints[:4]).all() and np.isfinite(result.joints[7:]).all()
     err = np.linalg.norm(result.joints - gt, axis=2)
-    assert np.nanmean(err[:6]) < 0.06
-    assert np.nanmean(err[11:]) < 0.06  # started again once the person came back
-    assert list(result.extras["status"][5:11]) == ["tracking"] + ["no_subject"] * 4 + ["started"]
+    assert np.nanmean(err[:4]) < 0.06
+    assert np.nanmean(err[8:]) < 0.06  # started again once the person came back
+    assert list(result.extras["status"][3:8]) == ["tracking"] + ["no_subject"] * 3 + ["started"]
 
 
 def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:
@@ -183,7 +183,7 @@ def test_cli_track_and_evaluate_a_short_recording(leaving) -> None:
     p = run_cli("evaluate", str(out), str(path), "--json")
     assert p.returncode == 0, p.stderr
     metrics = json.loads(p.stdout)
-    assert metrics["frames"] == 12 and metrics["p_at_10cm"] > 0.9
+    assert metrics["frames"] == 9 and metrics["p_at_10cm"] > 0.9
 
 
 def test_tracking_mesh_size_is_a_parameter_that_can_change_live() -> None:
