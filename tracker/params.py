@@ -58,7 +58,12 @@ class DynamicsParams:
 
 @dataclass(frozen=True)
 class SearchParams:
-    """Hill climbing, root outward: a coarse grid per degree of freedom, then a finer one."""
+    """The per-frame search: which solver, and the 2010 hill climb's grids (root outward: a coarse
+    grid per degree of freedom, then a finer one), which the start and the limb searches also use
+    when the climb is chosen."""
+
+    method: str = param("climb", help="per-frame solver: articulated ICP with free space (fast), or the "
+                        "2010 grid hill climb", choices=("icp", "climb"))
 
     coarse_points: int = param(6, 2, 16, "", "grid points of the coarse stage (besides 0)")
     coarse_rot_rad: float = param(0.35, 0.02, 1.5, "rad", "half-width of the coarse angle grid")
@@ -113,6 +118,27 @@ class EvidenceParams:
 
 
 @dataclass(frozen=True)
+class SolverParams:
+    """The articulated ICP solver (search.method "icp"): damped Gauss-Newton on subject points to
+    the body's capsules, free space, the motion prior, joint limits and no interpenetration."""
+
+    iterations: int = param(8, 1, 50, "", "Gauss-Newton iterations over the whole body per solve")
+    trunk_iterations: int = param(2, 0, 20, "", "iterations on the root and trunk alone before them")
+    points: int = param(1200, 100, 10000, "", "subject points the data term uses (fixed cost per frame)")
+    huber_m: float = param(0.02, 0.002, 0.2, "m", "a point's residual beyond this counts linearly")
+    free_space: float = param(1.0, 0.0, 10.0, "x", "weight of the free-space term against the data term")
+    margin_m: float = param(0.04, 0.0, 0.3, "m", "how far in front of the measured depth the body may be")
+    sample_spacing_m: float = param(0.04, 0.015, 0.1, "m", "spacing of the body's surface samples")
+    unknown_px: int = param(3, 0, 10, "px", "unmeasured pixels this near the subject cost nothing")
+    collision_m: float = param(0.003, 0.0005, 0.05, "m", "overlap of two limbs worth half a nat")
+    collision_share: float = param(0.8, 0.3, 1.0, "", "share of two capsules' radii they may overlap to")
+    damping: float = param(1e-3, 1e-6, 10.0, "", "Levenberg-Marquardt damping to begin with")
+    min_step_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop when no freedom moves more than this")
+    proposal_iterations: int = param(4, 0, 20, "", "iterations on a limb for each detection or "
+                                     "recovery candidate")
+
+
+@dataclass(frozen=True)
 class InitParams:
     """Automatic start and recovery. Assumes a person standing roughly upright, facing the
     camera within about 45 degrees, or crouching, in the first frames."""
@@ -134,6 +160,7 @@ class TrackerParams:
     search: SearchParams = field(default_factory=SearchParams)
     init: InitParams = field(default_factory=InitParams)
     evidence: EvidenceParams = field(default_factory=EvidenceParams)
+    solver: SolverParams = field(default_factory=SolverParams)
     detect: bool = param(True, help="detect head, hands and feet each frame")
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")

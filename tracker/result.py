@@ -85,6 +85,8 @@ class Diagnostics:
     unexplained: float  # share of body-or-subject pixels off by the truncation or more
     preprocessed: Preprocessed
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage, and "total"
+    solver_iterations: int = 0  # the ICP solver's iterations this frame (0 with the hill climb)
+    solver_residual_m: float = float("nan")  # its last RMS point-to-body distance
 
 
 @dataclass(frozen=True, eq=False)

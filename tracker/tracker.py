@@ -32,9 +32,19 @@ from tracker.params import EvidenceParams, SearchParams, TrackerParams
 from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult, Hypotheses
 from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.search.end_moves import end_steps, held_root_steps
-from tracker.search.prior import log_prior, predict, wrap_yaw
+from tracker.search.prior import MotionPrior, predict, wrap_yaw
 from tracker.search.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
+from tracker.search.solver import PointTarget, Solver, SolverFrame, solver_frame
 from tracker.search.start import height_scale, root_candidates
+
+_TRUNK_FREE = np.array([dof.part in TRUNK_PARTS for dof in DOFS])  # the root's and trunk's freedoms
+
+
+def _judged(a: SearchResult, b: SearchResult) -> SearchResult:
+    """The better scored of two searches, with both searches' poses and hypotheses counted."""
+    won = a if a.score >= b.score else b
+    return SearchResult(won.state, won.score, [*a.pass_scores, won.score], a.hypotheses + b.hypotheses,
+                        a.tried_states + b.tried_states, a.tried_scores + b.tried_scores)  # fmt: skip
 
 
 def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
@@ -58,6 +68,10 @@ class Tracker:
         self.previous: Preprocessed | None = None
         self.lost_count = 0
         self._grids: tuple[BodyModel, list[LimbGrid]] | None = None  # recovery's, for this body
+        self._frame: SolverFrame | None = None  # the ICP solver's view of this frame
+        self._solver_cache: Solver | None = None
+        self._iterations = 0  # the solver's, this frame
+        self._residual_m = float("nan")
 
     @classmethod
     def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
@@ -118,6 +132,8 @@ class Tracker:
         lik.set_frame(pre.subject_depth,
                       hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None)
         t1 = time.perf_counter()
+        self._solver_cache, self._iterations, self._residual_m = None, 0, float("nan")
+        self._frame = solver_frame(frame, pre, self.params.solver) if self._icp else None
         if self.state is None:
             result, prior_fn = self._start(pre, lik), None
             tracked, status = result.state, "started"
@@ -178,6 +194,7 @@ class Tracker:
             pass_scores=result.pass_scores, detections=detections, outcomes=assoc.outcomes,
             rendered=rendered, residual=residual, vertices=vertices, mean_pixel_error=mean_err,
             unexplained=unexplained, preprocessed=pre, timings=timings,
+            solver_iterations=self._iterations, solver_residual_m=self._residual_m,
         ))  # fmt: skip
 
     # --- parts ------------------------------------------------------------------------
@@ -192,10 +209,11 @@ class Tracker:
         assert prev is not None
         dyn = self.params.dynamics
 
-        def prior_fn(states: np.ndarray) -> np.ndarray:
-            return log_prior(states, prev, vel, dyn)
-
+        prior_fn = MotionPrior(prev, vel, dyn)
         result = self._climb(lik, predict(prev, vel, dyn), self.params.search, prior_fn)
+        if self._icp:  # the solver again from the last pose; the judge keeps the better
+            still = self._climb(lik, prev, self.params.search, prior_fn)
+            result = _judged(result, still)
         tracked = result.state
         every = self.params.search.restart_every
         if every and index % every == 0:
@@ -238,12 +256,18 @@ class Tracker:
             return Association(result.state, result.score, [], 0)
         t = time.perf_counter()
 
-        def climb(start: np.ndarray, anchor: Anchor, backing: Objective) -> SearchResult:
+        def climb(start: np.ndarray, anchor: Anchor, backing: Objective, seen: np.ndarray) -> SearchResult:
             limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
 
             def prior(states: np.ndarray) -> np.ndarray:
                 return backing(states) + (prior_fn(states) if prior_fn is not None else 0.0)
 
+            if self._icp:  # the anchor's point pulled to where it was seen, the limb solved
+                depth = float(np.linalg.norm(seen))
+                target = PointTarget(anchor.part, anchor.rest, seen * (1 + anchor.surface_m / depth),
+                                     ep.measurement_m)  # fmt: skip
+                return self._solve(lik, start, prior, limb, self.params.solver.proposal_iterations,
+                                   (target,), gaussian=prior_fn)  # fmt: skip
             return self._climb(lik, start, self._local(ep.climb_passes), prior,
                                steps=search_steps(BODY_CHAIN, limb), trunk_shift_m=ep.trunk_shift_m)
 
@@ -273,7 +297,18 @@ class Tracker:
         `search` (the frame's own, or `_local`'s); evidence propagation passes its own steps (one
         limb) and the reach of the root's moves with the limbs held (`trunk_shift_m`,
         tracker.search.end_moves). The moves of hands and feet join the single joints' when
-        `search.end_reach_m` allows them."""
+        `search.end_reach_m` allows them.
+
+        With the ICP solver (`search.method` "icp") the same search is the solver's: the whole body
+        (the root and trunk first) or the freedoms of `steps`, for as many iterations as the climb
+        has passes, the result scored once by rendering."""
+        if self._icp:
+            dofs = None if steps is None else sorted({m.dof for step in steps for m in step})
+            sp = self.params.solver
+            n = sp.iterations * (1 if search is self.params.search else search.max_passes)
+            if dofs is not None:
+                n = sp.proposal_iterations * search.max_passes
+            return self._solve(lik, start, prior_fn, dofs, n, gaussian=prior_fn)
         model = self.model
         climbed = set(range(N_DOF)) if steps is None else {m.dof for step in steps for m in step}
 
@@ -304,6 +339,42 @@ class Tracker:
             moving_objective=moving_objective if self.params.draw_moving_only else None,
             extra_steps=moves_of_ends if search.end_reach_m or trunk_shift_m else None,
         )
+
+    @property
+    def _icp(self) -> bool:
+        return self.params.search.method == "icp"
+
+    def _solve(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None,
+               dofs: list[int] | None, iterations: int, targets: tuple[PointTarget, ...] = (),
+               gaussian: Objective | None = None) -> SearchResult:
+        """The ICP solver from `start` over `dofs` (None: the root and trunk for
+        `solver.trunk_iterations`, then the whole body), scored by rendering: log-likelihood plus
+        `prior_fn`. `gaussian`, when it is the motion prior, is the solver's own prior term."""
+        assert self._frame is not None, "the solver's frame is set in step()"
+        solver = self._solver()
+        prior = gaussian.gaussian if isinstance(gaussian, MotionPrior) else None
+        state, used = np.asarray(start, np.float64), 0
+        if dofs is None and self.params.solver.trunk_iterations:
+            trunk = solver.solve(state, prior, iterations=self.params.solver.trunk_iterations,
+                                 free=_TRUNK_FREE, targets=targets)  # fmt: skip
+            state, used = trunk.state, trunk.iterations
+        free = None if dofs is None else np.isin(np.arange(N_DOF), dofs)
+        solved = solver.solve(state, prior, iterations=iterations, free=free, targets=targets)
+        self._iterations += used + solved.iterations
+        self._residual_m = solved.data_rms_m
+        score = lik.log_likelihood(self.model.skin_matrices(solved.state[None]))
+        if prior_fn is not None:
+            score = score + prior_fn(solved.state[None])
+        return SearchResult(solved.state, float(score[0]), [float(score[0])], 1,
+                            [solved.state[None]], [np.asarray(score, np.float64)])
+
+    def _solver(self) -> Solver:
+        """The solver of this body on this frame, made once per (body, frame)."""
+        if self._solver_cache is None or self._solver_cache.model is not self.model:
+            assert self._frame is not None
+            self._solver_cache = Solver(self.model, self._frame, self.params.solver,
+                                        self.params.likelihood.scale_m)  # fmt: skip
+        return self._solver_cache
 
     def _start(self, pre: Preprocessed, lik: DepthLikelihood) -> SearchResult:
         """Automatic start: from standing poses at a few headings and a crouch, each with the

@@ -38,7 +38,8 @@ from tracker.search.climb import Objective, SearchResult
 
 # start state, the part moved, what to add to the objective -> the climb's result (its score
 # with that addition)
-Climb = Callable[[np.ndarray, Anchor, Objective], SearchResult]
+# (start, anchor, backing objective, the detection's position) -> the searched proposal
+Climb = Callable[[np.ndarray, Anchor, Objective, np.ndarray], SearchResult]
 
 STATUSES = ("accepted", "rejected", "pruned", "ignored")
 
@@ -131,7 +132,7 @@ def associate(model: BodyModel, detections: list[Detection], state: np.ndarray, 
                 break
             budget -= 1
             moved = propagate(model, best, anchor, np.asarray(det.position), params)
-            climbed = climb(moved.state, anchor, backing)
+            climbed = climb(moved.state, anchor, backing, np.asarray(det.position))
             hypotheses += climbed.hypotheses
             climbed_support = float(backing(climbed.state[None])[0])
             out.proposals.append(Proposal(anchor.name, moved.state, climbed.state,

@@ -9,6 +9,7 @@ from functools import cached_property
 import numpy as np
 
 from tracker.io.recording import JOINT_NAMES
+from tracker.model.kinematics import ChainTables, chain_tables
 from tracker.model.mesh import build_mesh
 from tracker.model.proxy import BodyProxy, fit_proxy
 from tracker.model.shape import BodyShape
@@ -40,6 +41,7 @@ class BodyModel:
         self._offsets = origins - np.where(parents[:, None] >= 0, origins[parents], 0.0)
         self._landmark_parts = np.array([self.skeleton.landmarks[j][0] for j in JOINT_NAMES])
         self._landmark_rest = np.array([self.skeleton.landmarks[j][1] for j in JOINT_NAMES])
+        self._samples: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     n_dof = N_DOF
     n_parts = len(PART_NAMES)
@@ -53,6 +55,19 @@ class BodyModel:
     def proxy(self) -> BodyProxy:
         """The tracking mesh as one capsule per part, for point-to-body distances."""
         return fit_proxy(self.tracking_mesh, self.n_parts)
+
+    @cached_property
+    def chain_tables(self) -> ChainTables:
+        """This skeleton's chain as the solver's kernels take it."""
+        return chain_tables(self.skeleton.joint_origins)
+
+    def surface_samples(self, spacing_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The proxy's surface samples about `spacing_m` apart (BodyProxy.surface_samples), made
+        once per spacing."""
+        key = round(float(spacing_m), 4)
+        if key not in self._samples:
+            self._samples[key] = self.proxy.surface_samples(key)
+        return self._samples[key]
 
     @cached_property
     def display_mesh(self) -> SkinnedMesh:

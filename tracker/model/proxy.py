@@ -38,6 +38,39 @@ class BodyProxy:
     def __len__(self) -> int:
         return len(self.parts)
 
+    def surface_samples(self, spacing_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points about `spacing_m` apart over every capsule's side and end caps, rest pose:
+        (S,) the part each moves with, (S, 3) positions and (S, 3) outward unit normals (the
+        taper's tilt ignored). What the free-space term checks against the image."""
+        parts, points, normals = [], [], []
+        for c in range(len(self)):
+            a, b = self.ends[c]
+            ra, rb = self.radii[c]
+            axis = b - a
+            length = float(np.linalg.norm(axis))
+            along = axis / length if length > 1e-9 else np.array([0.0, 1.0, 0.0])
+            e1 = np.cross(along, [1.0, 0.0, 0.0] if abs(along[0]) < 0.9 else [0.0, 0.0, 1.0])
+            e1 /= np.linalg.norm(e1)
+            e2 = np.cross(along, e1)
+            rings = max(1, int(np.ceil(length / spacing_m)))
+            out: list[tuple[np.ndarray, np.ndarray]] = []
+            for s in (np.arange(rings) + 0.5) / rings:
+                r = ra + s * (rb - ra)
+                around = max(6, int(np.ceil(2 * np.pi * r / spacing_m)))
+                for phi in 2 * np.pi * np.arange(around) / around:
+                    n = np.cos(phi) * e1 + np.sin(phi) * e2
+                    out.append((a + s * axis + r * n, n))
+            for end, r, sign in ((a, ra, -1.0), (b, rb, 1.0)):  # a pole and a ring at 45 degrees
+                out.append((end + sign * r * along, sign * along))
+                around = max(4, int(np.ceil(2 * np.pi * r * 0.7 / spacing_m)))
+                for phi in 2 * np.pi * np.arange(around) / around:
+                    n = np.sqrt(0.5) * (np.cos(phi) * e1 + np.sin(phi) * e2 + sign * along)
+                    out.append((end + r * n, n))
+            parts += [int(self.parts[c])] * len(out)
+            points += [p for p, _ in out]
+            normals += [n for _, n in out]
+        return np.array(parts, dtype=np.int64), np.array(points), np.array(normals)
+
     def posed_ends(self, skin_matrices: np.ndarray) -> np.ndarray:
         """(B, 4, 4) skinning matrices of one pose -> (C, 2, 3) end points in the camera frame."""
         m = np.asarray(skin_matrices, np.float64)[self.parts]  # C x 4 x 4

@@ -7,6 +7,8 @@ term and its prediction is where each frame's search starts.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from tracker.model.skeleton import N_DOF, clamp_to_limits, dof_index
@@ -41,3 +43,23 @@ def log_prior(
     v = wrap_yaw(np.atleast_2d(states) - previous)
     accel = (v - params.velocity_damping * velocity) / sigmas(params)
     return -0.5 * np.sum(accel**2, axis=1)
+
+
+@dataclass(frozen=True)
+class Gaussian:
+    """A Gaussian over states as the ICP solver takes it: mean and per-freedom std (nats)."""
+
+    mean: np.ndarray
+    sigma: np.ndarray
+
+
+class MotionPrior:
+    """`log_prior` about one previous state and velocity, as an objective (N x D -> (N,)), that also
+    gives the ICP solver its quadratic form."""
+
+    def __init__(self, previous: np.ndarray, velocity: np.ndarray, params: DynamicsParams) -> None:
+        self.previous, self.velocity, self.params = previous, velocity, params
+        self.gaussian = Gaussian(previous + params.velocity_damping * velocity, sigmas(params))
+
+    def __call__(self, states: np.ndarray) -> np.ndarray:
+        return log_prior(states, self.previous, self.velocity, self.params)
