@@ -126,14 +126,19 @@ class SolverParams:
     trunk_iterations: int = param(2, 0, 20, "", "iterations on the root and trunk alone before them")
     points: int = param(1200, 100, 10000, "", "subject points the data term uses (fixed cost per frame)")
     huber_m: float = param(0.02, 0.002, 0.2, "m", "a point's residual beyond this counts linearly")
-    free_space: float = param(1.0, 0.0, 10.0, "x", "weight of the free-space term against the data term")
+    free_space: float = param(0.3, 0.0, 10.0, "x", "weight of the free-space term against the data term")
     margin_m: float = param(0.04, 0.0, 0.3, "m", "how far in front of the measured depth the body may be")
+    tolerance_m: float = param(0.03, 0.0, 0.3, "m", "how far beside the subject the body may reach")
     sample_spacing_m: float = param(0.04, 0.015, 0.1, "m", "spacing of the body's surface samples")
     unknown_px: int = param(3, 0, 10, "px", "unmeasured pixels this near the subject cost nothing")
     collision_m: float = param(0.003, 0.0005, 0.05, "m", "overlap of two limbs worth half a nat")
     collision_share: float = param(0.8, 0.3, 1.0, "", "share of two capsules' radii they may overlap to")
     damping: float = param(1e-3, 1e-6, 10.0, "", "Levenberg-Marquardt damping to begin with")
     min_step_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop when no freedom moves more than this")
+    from_last_pose: bool = param(True, help="solve from the last pose as well as from the prediction; "
+                                 "the rendering keeps the better")
+    start_limb_poses: int = param(6, 0, 32, "poses", "canonical poses per limb solved from at a start, "
+                                  "the best by rendering")
     proposal_iterations: int = param(4, 0, 20, "", "iterations on a limb for each detection or "
                                      "recovery candidate")
 

@@ -211,7 +211,7 @@ class Tracker:
 
         prior_fn = MotionPrior(prev, vel, dyn)
         result = self._climb(lik, predict(prev, vel, dyn), self.params.search, prior_fn)
-        if self._icp:  # the solver again from the last pose; the judge keeps the better
+        if self._icp and self.params.solver.from_last_pose:  # the judge keeps the better
             still = self._climb(lik, prev, self.params.search, prior_fn)
             result = _judged(result, still)
         tracked = result.state
@@ -403,7 +403,10 @@ class Tracker:
             # arms out scores below a small standing body until its limbs are climbed again.
             again = self._climb(lik, posture.state, narrow)
             posture = again if again.score > posture.score else posture
-            posture = self._restart_limbs(lik, posture, self.params.init.limb_restarts, end_moves=False)
+            keep = self.params.init.limb_restarts
+            if self._icp:  # the solver reaches from fewer of them: the best by rendering
+                keep = min(keep, self.params.solver.start_limb_poses)
+            posture = self._restart_limbs(lik, posture, keep, end_moves=False)
             if best is None or posture.score > best.score:
                 best, best_model = posture, self.model
         assert best is not None
@@ -485,6 +488,15 @@ class Tracker:
         cands = with_limb_poses(best.state, dofs, poses)
         one, two = self._local(1, end_moves=end_moves), self._local(2, end_moves=end_moves)
         climbed = [self._climb(lik, c, one, prior_fn, steps=steps) for c in cands]
+        if self._icp:
+            # The poses as they are join the judge: a limb hidden behind the body gives the solver
+            # nothing to pull on and it drifts to the silhouette's edge, where the rendering, which
+            # charges nothing for what is hidden, prefers the pose it started from.
+            scores = lik.log_likelihood(self.model.skin_matrices(cands))
+            if prior_fn is not None:
+                scores = scores + prior_fn(cands)
+            climbed += [SearchResult(c, float(v), [float(v)], 1, [c[None]], [np.array([v])])
+                        for c, v in zip(cands, scores, strict=True)]  # fmt: skip
         top = max(climbed, key=lambda r: r.score)
         spent = best.hypotheses + sum(r.hypotheses for r in climbed)
         if top.score <= best.score:

@@ -650,9 +650,9 @@ class GLDepthRenderer(DepthRenderer):
                 chunk = m[start : start + self.batch]
                 layout = atlas.layout.first(len(chunk))
                 self._draw(atlas, chunk, self._vao, layout, Region.whole(cam))
-                w, h = layout.size
-                full_w, full_h = atlas.layout.size
-                d = np.frombuffer(atlas.depth.read(), np.float32).reshape(full_h, full_w)[:h, :w]
+                w, h = layout.size  # read back only the tiles drawn, not the whole atlas
+                raw = atlas.depth_fbo.read(viewport=(0, 0, w, h), components=1, attachment=-1, dtype="f4")
+                d = np.frombuffer(raw, np.float32).reshape(h, w)
                 d = layout.cut_tiles(d, len(chunk), cam.width, cam.height)
                 with np.errstate(divide="ignore"):
                     out[start : start + len(chunk)] = np.where(d < 1.0, a / (b - d), 0.0)

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba
 import numpy as np
 
 from tracker.model.shape import BodyShape, ellipse_semi_axis
@@ -102,29 +103,51 @@ def body_capsules(shape: BodyShape, skeleton: Skeleton) -> list[Capsule]:
     return caps
 
 
-def capsule_distances(points: np.ndarray, caps: list[Capsule]) -> np.ndarray:
-    """Approximate signed distance of P x 3 points to each capsule -> C x P."""
+@numba.njit(cache=True, inline="always")
+def _capsule_distance(p0: float, p1: float, p2: float, cap: np.ndarray) -> float:
+    """Approximate signed distance of a point to a capsule row (a, b, radius_a (x, z), radius_b):
+    the elliptical section scaled to a unit circle, measured, scaled back."""
+    ab0, ab1, ab2 = cap[3] - cap[0], cap[4] - cap[1], cap[5] - cap[2]
+    q0, q1, q2 = p0 - cap[0], p1 - cap[1], p2 - cap[2]
+    t = (q0 * ab0 + q1 * ab1 + q2 * ab2) / max(ab0 * ab0 + ab1 * ab1 + ab2 * ab2, 1e-12)
+    t = min(max(t, 0.0), 1.0)
+    rx = cap[6] + t * (cap[8] - cap[6])
+    rz = cap[7] + t * (cap[9] - cap[7])
+    d0, d1, d2 = q0 - t * ab0, q1 - t * ab1, q2 - t * ab2
+    r_min = min(rx, rz)
+    return (np.sqrt((d0 / rx) ** 2 + d1**2 / r_min**2 + (d2 / rz) ** 2) - 1.0) * r_min
+
+
+@numba.njit(cache=True)
+def _distances_kernel(points: np.ndarray, caps: np.ndarray) -> np.ndarray:
     out = np.empty((len(caps), len(points)))
-    for k, c in enumerate(caps):
-        ab = c.b - c.a
-        t = np.clip((points - c.a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
-        rx = c.radius_a[0] + t * (c.radius_b[0] - c.radius_a[0])
-        rz = c.radius_a[1] + t * (c.radius_b[1] - c.radius_a[1])
-        d = points - (c.a + t[:, None] * ab)
-        # Elliptical section: scale x and z to a unit circle, measure, scale back.
-        r_min = np.minimum(rx, rz)
-        scaled = np.sqrt((d[:, 0] / rx) ** 2 + d[:, 1] ** 2 / r_min**2 + (d[:, 2] / rz) ** 2)
-        out[k] = (scaled - 1.0) * r_min
+    for i in range(len(points)):
+        for c in range(len(caps)):
+            out[c, i] = _capsule_distance(points[i, 0], points[i, 1], points[i, 2], caps[c])
     return out
 
 
-def smooth_min(d: np.ndarray, k: float) -> np.ndarray:
-    """Smooth union over the first axis: a polynomial smooth minimum folded pairwise."""
-    acc = d[0]
-    for other in d[1:]:
-        h = np.clip(0.5 + 0.5 * (other - acc) / k, 0.0, 1.0)
-        acc = other * (1 - h) + acc * h - k * h * (1 - h)
-    return acc
+@numba.njit(cache=True)
+def _union_kernel(points: np.ndarray, caps: np.ndarray, k: float) -> np.ndarray:
+    """The capsules' distances folded pairwise by a polynomial smooth minimum, per point."""
+    out = np.empty(len(points))
+    for i in range(len(points)):
+        acc = _capsule_distance(points[i, 0], points[i, 1], points[i, 2], caps[0])
+        for c in range(1, len(caps)):
+            d = _capsule_distance(points[i, 0], points[i, 1], points[i, 2], caps[c])
+            h = min(max(0.5 + 0.5 * (d - acc) / k, 0.0), 1.0)
+            acc = d * (1 - h) + acc * h - k * h * (1 - h)
+        out[i] = acc
+    return out
+
+
+def _table(caps: list[Capsule]) -> np.ndarray:
+    return np.array([[*c.a, *c.b, *c.radius_a, *c.radius_b] for c in caps], dtype=np.float64)
+
+
+def capsule_distances(points: np.ndarray, caps: list[Capsule]) -> np.ndarray:
+    """Approximate signed distance of P x 3 points to each capsule -> C x P."""
+    return _distances_kernel(np.ascontiguousarray(points, dtype=np.float64), _table(caps))
 
 
 def skinning_weights(
@@ -187,12 +210,8 @@ def whole_grid_field(caps: list[Capsule], axes: list[np.ndarray]) -> np.ndarray:
 
 
 def union_field(points: np.ndarray, caps: list[Capsule]) -> np.ndarray:
-    """The smooth union's value at P x 3 points, in chunks that bound the C x P temporaries."""
-    out = np.empty(len(points))
-    for start in range(0, len(points), 400_000):
-        chunk = points[start : start + 400_000]
-        out[start : start + 400_000] = smooth_min(capsule_distances(chunk, caps), BLEND_M)
-    return out
+    """The smooth union of the capsules (BLEND_M) at P x 3 points."""
+    return _union_kernel(np.ascontiguousarray(points, dtype=np.float64), _table(caps), BLEND_M)
 
 
 # How fast the field can change, per metre in any direction: the smooth union changes no faster

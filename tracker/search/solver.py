@@ -131,6 +131,9 @@ class Solver:
         index = {int(p): c for c, p in enumerate(self.cap_part)}
         self.pairs = np.array([(index[PARTS[a]], index[PARTS[b]]) for a, b in COLLISION_PARTS
                                if PARTS[a] in index and PARTS[b] in index], dtype=np.int64).reshape(-1, 2)
+        n, s, c = len(frame.points), len(self.samples), len(self.pairs)
+        self._buffers = (np.zeros(n), np.zeros((n, N_DOF)), np.zeros(2 * s), np.zeros((2 * s, N_DOF)),
+                         np.zeros(2 * s, np.int64), np.zeros(c), np.zeros((c, N_DOF)))  # fmt: skip
 
     def evaluate(self, state: np.ndarray, prior: Gaussian | None = None,
                  targets: tuple[PointTarget, ...] = ()) -> float:
@@ -138,10 +141,10 @@ class Solver:
         return self._rows(state, prior, targets).cost
 
     def residuals(self, state: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Each kernel term's raw residuals and Jacobian rows at `state`, for tests and plots:
-        {"data", "free_space", "collision"} -> ((M,), (M, D))."""
+        """Each kernel term's owing residuals and Jacobian rows at `state` (copies), for tests and
+        plots: {"data", "free_space", "collision"} -> ((M,), (M, D))."""
         chain = PosedChain(self.tables, state)
-        return {name: (r, j) for name, (r, j, _) in self._kernel_rows(chain).items()}
+        return {name: (r.copy(), j.copy()) for name, (r, j, _) in self._kernel_rows(chain).items()}
 
     def solve(self, start: np.ndarray, prior: Gaussian | None = None, *, iterations: int | None = None,
               free: np.ndarray | None = None, targets: tuple[PointTarget, ...] = ()) -> Solution:
@@ -177,30 +180,32 @@ class Solver:
     # --- the objective ----------------------------------------------------------------
 
     def _kernel_rows(self, chain: PosedChain) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-        """name -> (residuals, Jacobian rows, per-row cost weight) of the kernel terms."""
+        """name -> (residuals, Jacobian rows, per-row cost weight) of the kernel terms' owing rows."""
         f, t, p = self.frame, self.tables, self.params
         k = f.intrinsics
         geo = (chain.rot, chain.pos, t.origins, chain.axes, chain.pivots, t.moves)
-        n = len(f.points)
-        r_d, j_d = np.zeros(n), np.zeros((n, N_DOF))
-        if n:
+        r_d, j_d, r_f, j_f, rows_f, r_c, j_c = self._buffers
+        for buffer in (r_d, j_d, r_f, j_f, r_c, j_c):
+            buffer.fill(0.0)
+        if len(r_d):
             data_rows(f.points, self.cap_part, self.cap_ends, self.cap_radii, *geo, r_d, j_d)
-        s = len(self.samples)
-        r_f, j_f = np.zeros(2 * s), np.zeros((2 * s, N_DOF))
+        written = 0
         if p.free_space > 0 and f.subject.any():
-            free_space_rows(self.samples, self.normals, self.sample_part, *geo, f.depth, f.subject,
-                            f.unknown, f.near, k.fx, k.fy, k.cx, k.cy, p.margin_m, r_f, j_f)  # fmt: skip
-        r_c, j_c = np.zeros(len(self.pairs)), np.zeros((len(self.pairs), N_DOF))
+            written = free_space_rows(self.samples, self.normals, self.sample_part, *geo, f.depth,
+                                      f.subject, f.unknown, f.near, k.fx, k.fy, k.cx, k.cy, p.margin_m,
+                                      p.tolerance_m, r_f, j_f, rows_f)  # fmt: skip
         if len(self.pairs):
             collision_rows(self.pairs, p.collision_share, self.cap_part, self.cap_ends, self.cap_radii,
                            *geo, r_c, j_c)  # fmt: skip
+        owing = rows_f[:written]
         # Pixels a surface sample covers, at the depth of the body's root.
         z = max(float(chain.pos[0, 2]), 0.3)
         per_sample = (p.sample_spacing_m * k.fx / z) * (p.sample_spacing_m * k.fy / z)
+        free_weight = p.free_space * per_sample / self.scale_m
         return {
-            "data": (r_d, j_d, np.full(n, f.pixels_per_point / self.scale_m)),
-            "free_space": (r_f, j_f, np.full(2 * s, p.free_space * per_sample / self.scale_m)),
-            "collision": (r_c, j_c, np.full(len(self.pairs), 0.5 / p.collision_m**2)),
+            "data": (r_d, j_d, np.full(len(r_d), f.pixels_per_point / self.scale_m)),
+            "free_space": (r_f[owing], j_f[owing], np.full(written, free_weight)),
+            "collision": (r_c, j_c, np.full(len(r_c), 0.5 / p.collision_m**2)),
         }
 
     def _rows(self, state: np.ndarray, prior: Gaussian | None, targets: tuple[PointTarget, ...]) -> _Rows:
@@ -209,6 +214,8 @@ class Solver:
         delta = self.params.huber_m
         cost, hessian, gradient = 0.0, np.zeros((N_DOF, N_DOF)), np.zeros(N_DOF)
         for name, (r, j, c) in terms.items():
+            if not len(r):
+                continue
             if name == "collision":  # plain quadratic: 0.5 r^2 / sigma^2
                 w = 2.0 * c
                 cost += float(np.sum(c * r * r))

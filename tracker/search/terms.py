@@ -6,12 +6,14 @@ left at zero. The solver weighs and sums them (tracker.search.solver). Kept apar
 term's Jacobian can be held to finite differences on its own.
 
 - `data_rows`: a subject point to the surface of its nearest capsule (signed distance; the
-  capsule's taper counted exactly).
+  capsule's taper counted exactly). (Keeping to capsules whose near side faces the camera was
+  tried: on the bundled walk P@10cm fell from 0.985 to 0.912.)
 - `free_space_rows`: a camera-facing sample of the body's surface that the sensor saw through:
-  landing where nothing of the subject is, it is pulled sideways to the nearest subject pixel (two
-  rows: its offset from that pixel's ray at its own depth); in front of the subject's measured
-  depth by more than a margin, pushed back to it (one row). Behind a measured surface (hidden) or
-  on an unmeasured pixel by the subject (unknown), nothing is owed.
+  landing where nothing of the subject is, further than a tolerance from it, it is pulled sideways
+  to the nearest subject pixel (two rows: its offset from that pixel's ray at its own depth, less
+  the tolerance: the proxy's round ends reach a little beyond the mesh); in front of the subject's measured
+  depth by more than a margin, pushed back to it (one row). Behind a measured surface (hidden), on
+  an unmeasured pixel by the subject or out of view (unknown), nothing is owed.
 - `collision_rows`: two capsules closer than a share of their radii (a limb in the torso, the legs
   in each other): the depth of the overlap.
 """
@@ -96,47 +98,67 @@ def data_rows(points, cap_part, cap_ends, cap_radii, rot, pos, origins, axes, pi
 
 @numba.njit(cache=True)
 def free_space_rows(samples, normals, sample_part, rot, pos, origins, axes, pivots, moves, depth,
-                    subject, unknown, near, fx, fy, cx, cy, margin, r_out, j_out):  # fmt: skip
+                    subject, unknown, near, fx, fy, cx, cy, margin, tolerance, r_out, j_out,
+                    rows_out):  # fmt: skip
     """Per surface sample (S, 3 rest-pose points and outward normals on `sample_part`): rows 2s and
     2s + 1 of r_out (2S,) and j_out (2S, D). `depth` (H, W) metres, 0 where unmeasured; `subject`
     and `unknown` (H, W) bool; `near` (H, W, 2) the (u, v) of each pixel's nearest subject pixel.
-    Returns how many samples owe something."""
+    The rows written are listed in rows_out; returns how many."""
     height, width = depth.shape
     n_dof = j_out.shape[1]
-    owing = 0
+    written = 0
     for k in range(len(samples)):
         part = sample_part[k]
-        x = posed_point(samples[k], part, rot, pos, origins)
-        n = rot[part] @ normals[k]
-        if x[2] < 0.05 or n @ x >= 0.0:  # behind the camera, or facing away from it
+        m, t, o = rot[part], pos[part], origins[part]
+        l0, l1, l2 = samples[k, 0] - o[0], samples[k, 1] - o[1], samples[k, 2] - o[2]
+        x0 = m[0, 0] * l0 + m[0, 1] * l1 + m[0, 2] * l2 + t[0]
+        x1 = m[1, 0] * l0 + m[1, 1] * l1 + m[1, 2] * l2 + t[1]
+        x2 = m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2]
+        nv = normals[k]
+        facing = ((m[0, 0] * nv[0] + m[0, 1] * nv[1] + m[0, 2] * nv[2]) * x0
+                  + (m[1, 0] * nv[0] + m[1, 1] * nv[1] + m[1, 2] * nv[2]) * x1
+                  + (m[2, 0] * nv[0] + m[2, 1] * nv[1] + m[2, 2] * nv[2]) * x2)  # fmt: skip
+        if x2 < 0.05 or facing >= 0.0:  # behind the camera, or facing away from it
             continue
-        u = fx * x[0] / x[2] + cx
-        v = fy * x[1] / x[2] + cy
-        iu, iv = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
-        inside = 0 <= iu < width and 0 <= iv < height
-        if inside and subject[iv, iu]:
+        iu = int(np.floor(fx * x0 / x2 + cx + 0.5))
+        iv = int(np.floor(fy * x1 / x2 + cy + 0.5))
+        if not (0 <= iu < width and 0 <= iv < height):  # out of view: nothing is known there
+            continue
+        if subject[iv, iu]:
             front = depth[iv, iu] - margin
-            if x[2] >= front:
+            if x2 >= front:
                 continue
-            owing += 1
-            r_out[2 * k] = x[2] - front
+            row = 2 * k
+            r_out[row] = x2 - front
             for d in range(n_dof):
                 if moves[part, d]:
-                    j_out[2 * k, d] = point_velocity(x, d, axes, pivots)[2]
+                    j_out[row, d] = _velocity_dot(0.0, 0.0, 1.0, x0, x1, x2, d, axes, pivots)
+            rows_out[written] = row
+            written += 1
             continue
-        if inside and (unknown[iv, iu] or (depth[iv, iu] > 0.0 and x[2] >= depth[iv, iu] - margin)):
+        if unknown[iv, iu] or (depth[iv, iu] > 0.0 and x2 >= depth[iv, iu] - margin):
             continue
-        cu, cv = min(max(iu, 0), width - 1), min(max(iv, 0), height - 1)
-        ru, rv = (near[cv, cu, 0] - cx) / fx, (near[cv, cu, 1] - cy) / fy  # the target pixel's ray
-        owing += 1
-        r_out[2 * k] = x[0] - ru * x[2]
-        r_out[2 * k + 1] = x[1] - rv * x[2]
+        ru, rv = (near[iv, iu, 0] - cx) / fx, (near[iv, iu, 1] - cy) / fy  # the target pixel's ray
+        o0, o1 = x0 - ru * x2, x1 - rv * x2  # the offset from that ray at the sample's depth
+        gap = np.sqrt(o0 * o0 + o1 * o1)
+        if gap <= tolerance:
+            continue
+        # Owed: the offset less the tolerance, r = o (1 - t / |o|); dr = do - t / |o| (do - u (u . do)).
+        u0, u1 = o0 / gap, o1 / gap
+        shrink = tolerance / gap
+        r_out[2 * k] = o0 * (1.0 - shrink)
+        r_out[2 * k + 1] = o1 * (1.0 - shrink)
         for d in range(n_dof):
             if moves[part, d]:
-                vel = point_velocity(x, d, axes, pivots)
-                j_out[2 * k, d] = vel[0] - ru * vel[2]
-                j_out[2 * k + 1, d] = vel[1] - rv * vel[2]
-    return owing
+                do0 = _velocity_dot(1.0, 0.0, -ru, x0, x1, x2, d, axes, pivots)
+                do1 = _velocity_dot(0.0, 1.0, -rv, x0, x1, x2, d, axes, pivots)
+                along = u0 * do0 + u1 * do1
+                j_out[2 * k, d] = do0 - shrink * (do0 - u0 * along)
+                j_out[2 * k + 1, d] = do1 - shrink * (do1 - u1 * along)
+        rows_out[written] = 2 * k
+        rows_out[written + 1] = 2 * k + 1
+        written += 2
+    return written
 
 
 @numba.njit(cache=True)
