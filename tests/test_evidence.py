@@ -70,7 +70,7 @@ class _Scene:
     def objective(self, states: np.ndarray) -> np.ndarray:
         return self.lik.log_likelihood(self.model.skin_matrices(states))
 
-    def climb(self, start: np.ndarray, anchor, backing):
+    def climb(self, start: np.ndarray, anchor, backing, seen):
         s = SearchParams()
         limb = [d for d in chain_dofs(anchor.part) if DOFS[d].part not in TRUNK_PARTS]
         return hill_climb(
@@ -134,7 +134,7 @@ def test_a_false_detection_is_rejected(model: BodyModel, raised_arm, where: str)
 def _failing_climb(calls: list[str]):
     """A climb that records which part it was asked to move and scores far below any start."""
 
-    def climb(start, anchor, backing):
+    def climb(start, anchor, backing, seen):
         from tracker.search.climb import SearchResult
 
         calls.append(anchor.name)
@@ -234,7 +234,7 @@ def test_support_decides_where_the_depth_cannot(model: BodyModel) -> None:
     truth[dof_index("l_shoulder.rz")] = 1.3
     hand = anchor_positions(model, truth[None], anchors(model)["hand"][0])[0]
 
-    def flat_climb(start, anchor, backing):
+    def flat_climb(start, anchor, backing, seen):
         return SearchResult(start, -100.0 + float(backing(start[None])[0]), [-100.0], 1)
 
     det = [_detection("hand", hand)]
@@ -258,7 +258,7 @@ def test_the_best_correspondence_of_a_detection_wins_not_the_nearest(model: Body
     gains = {"l_hand": 10.0, "r_hand": 25.0}
     starts = []
 
-    def climb(start, anchor, backing):
+    def climb(start, anchor, backing, seen):
         starts.append(anchor.name)
         return SearchResult(start, -100.0 + gains[anchor.name] + float(backing(start[None])[0]), [], 1)
 
