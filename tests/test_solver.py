@@ -124,7 +124,8 @@ def test_the_solver_brings_a_pose_perturbed_by_10_to_20_cm_back_within_3_cm(mode
     out = solver.solve(start, iterations=30)
     after = _joint_errors(model, out.state, truth)
     assert after.mean() < 0.03, dict(zip(JOINT_NAMES, after.round(3), strict=True))
-    assert out.costs[-1] < out.costs[0] and all(b <= a for a, b in zip(out.costs, out.costs[1:], strict=False))
+    assert out.costs[-1] < out.costs[0]
+    assert all(b <= a for a, b in zip(out.costs, out.costs[1:], strict=False))  # accepted steps only
 
 
 def test_free_space_moves_an_arm_out_of_space_the_sensor_saw_through(model: BodyModel) -> None:
