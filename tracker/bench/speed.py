@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from tracker.bench.calls import CALL_SIZES, call_pattern
@@ -42,7 +43,12 @@ from tracker.result import STAGES
 from tracker.track import track_recording
 
 CONFIGS: dict[str, dict] = {
-    "combined (default)": {},
+    "ICP solver": {"search": {"method": "icp"}},
+    "ICP solver, model-based only": {"search": {"method": "icp"}, "evidence": {"use": False}},
+    "ICP solver, 600 points": {"search": {"method": "icp"}, "solver": {"points": 600}},
+    "ICP solver, from the prediction only": {"search": {"method": "icp"},
+                                             "solver": {"from_last_pose": False}},
+    "hill climb, combined (default)": {},
     "combined, tiles not cropped": {"likelihood": {"crop": False}},
     "combined, unoptimised (whole body, whole image)": {"draw_moving_only": False,
                                                         "likelihood": {"crop": False}},
@@ -54,6 +60,8 @@ CONFIGS: dict[str, dict] = {
     "combined, one render process": {"render_processes": 1},
 }
 SIZES = ((176, 144), (320, 240), (640, 480))
+# The solver at each image size: the bundled recordings resized (nearest), intrinsics scaled.
+SIZE_CONFIGS: dict[str, dict] = {"ICP solver": {"search": {"method": "icp"}}}
 TRIANGLES = (1000, 1500, 3000, 6000, 12000)
 
 
@@ -185,6 +193,16 @@ def _first(rec: Recording, frames: int) -> Recording:
     )
 
 
+def resized(rec: Recording, width: int) -> Recording:
+    """The recording at another image width (nearest-neighbour, no new depth values), its
+    intrinsics scaled to match: what a camera of that resolution would give of the same scene."""
+    factor = width / rec.intrinsics.width
+    intr = rec.intrinsics.scaled(factor)
+    depth = np.stack([cv2.resize(d, (intr.width, intr.height), interpolation=cv2.INTER_NEAREST)
+                      for d in rec.depth])  # fmt: skip
+    return dataclasses.replace(rec, depth=depth, intrinsics=intr, amplitude=None)
+
+
 def tracker_rates(recordings: dict[str, Recording], params: TrackerParams,
                   configs: dict[str, dict] = CONFIGS) -> list[dict]:
     """Each configuration on each recording; rows with speed, stage times and accuracy."""
@@ -204,7 +222,9 @@ def tracker_rates(recordings: dict[str, Recording], params: TrackerParams,
                         for k in STAGES}
             row = {
                 "config": name, "recording": rec_name, "frames": len(rec),
+                "size": f"{rec.intrinsics.width} x {rec.intrinsics.height}",
                 "fps": len(rec) / wall, "cpu_seconds_per_frame": cpu / len(rec),
+                "start_s": float(result.frame_seconds[0]),
                 "tracking_fps": 1.0 / float(np.median(result.frame_seconds[steady])),
                 "median_stage_ms": stage_ms,
                 "hypotheses_per_frame": float(hyp.mean()),
@@ -254,8 +274,13 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
     print(calls_table, end="")
     print(f"tracker configurations, first {frames} frames of each recording:")
     rows = tracker_rates(recs, params)
+    print("the solver at each image size:")
+    sized = {f"{n} {w}x{h}": resized(r, w) for n, r in recs.items() for w, h in SIZES[1:]}
+    size_rows = [*(r for r in rows if r["config"] in SIZE_CONFIGS),
+                 *tracker_rates(sized, params, SIZE_CONFIGS)]
     report = {"renderer": render, "scaling": scale, "call_costs": costs, "call_pattern": pattern,
-              "tracker": rows, "frames_per_recording": frames, "params": params.to_dict()}
+              "tracker": rows, "sizes": size_rows, "frames_per_recording": frames,
+              "params": params.to_dict()}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "speed.json").write_text(json.dumps(report, indent=1))
     (out_dir / "speed.md").write_text(markdown(report) + "\n" + calls_table)
@@ -274,24 +299,41 @@ def markdown(report: dict) -> str:
     lines += [f"| {r['width']} x {r['height']} | {r['triangles']} | "
               f"{r['whole body_hypotheses_per_s']:.0f} | {r['forearm_hypotheses_per_s']:.0f} |"
               for r in report.get("scaling", [])]
-    lines += ["", "| tracker configuration | frames/s | frames/s after the start | CPU s/frame | search ms | "
-              "evidence ms | hypotheses/frame | P@10cm | mean mm |",
-              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    by_config: dict[str, list[dict]] = {}
-    for row in report["tracker"]:
-        by_config.setdefault(row["config"], []).append(row)
-    for name, rows in by_config.items():
-        frames = sum(r["frames"] for r in rows)
-
-        def mean(key: str, rows: list[dict] = rows, frames: int = frames) -> float:
-            return sum(r[key] * r["frames"] for r in rows) / frames
-
-        def stage(key: str, rows: list[dict] = rows) -> float:
-            return float(np.mean([r["median_stage_ms"][key] for r in rows]))
-
-        lines.append(f"| {name} | {mean('fps'):.2f} | {mean('tracking_fps'):.2f} | "
-                     f"{mean('cpu_seconds_per_frame'):.2f} | "
-                     f"{stage('search'):.0f} | {stage('evidence'):.0f} | "
-                     f"{mean('hypotheses_per_frame'):.0f} | "
-                     f"{mean('p_at_10cm'):.3f} | {mean('mean_error_mm'):.1f} |")
+    lines += ["", "| tracker configuration | frames/s after the start (median) | start s (median) | "
+              "frames/s | CPU s/frame | preprocess ms | detect ms | search ms | evidence ms | "
+              "finish ms | renders/frame | P@10cm | mean mm |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines += _config_lines(report["tracker"], lambda r: r["config"])
+    if report.get("sizes"):
+        lines += ["", "| solver, image size | frames/s after the start (median) | start s (median) "
+                  "| "
+                  "frames/s | CPU s/frame | preprocess ms | detect ms | search ms | evidence ms | "
+                  "finish ms | renders/frame | P@10cm | mean mm |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        lines += _config_lines(report["sizes"], lambda r: f"{r['config']}, {r.get('size', '')}")
     return "\n".join(lines) + "\n"
+
+
+def _config_lines(rows: list[dict], key: Callable[[dict], str]) -> list[str]:
+    """One table line per group of rows: medians over the recordings of the per-frame rates and
+    the start, frame-weighted means of the rest."""
+    groups: dict[str, list[dict]] = {}
+    for row in rows:
+        groups.setdefault(key(row), []).append(row)
+    lines = []
+    for name, group in groups.items():
+        frames = sum(r["frames"] for r in group)
+
+        def mean(k: str, group: list[dict] = group, frames: int = frames) -> float:
+            return sum(r[k] * r["frames"] for r in group) / frames
+
+        def stage(k: str, group: list[dict] = group) -> float:
+            return float(np.mean([r["median_stage_ms"].get(k, 0.0) for r in group]))
+
+        fps = float(np.median([r["tracking_fps"] for r in group]))
+        start = float(np.median([r.get("start_s", np.nan) for r in group]))
+        stages = " | ".join(f"{stage(k):.1f}" for k in STAGES)
+        lines.append(f"| {name} | {fps:.1f} | {start:.2f} | {mean('fps'):.2f} | "
+                     f"{mean('cpu_seconds_per_frame'):.3f} | {stages} | {mean('hypotheses_per_frame'):.0f} | "
+                     f"{mean('p_at_10cm'):.3f} | {mean('mean_error_mm'):.1f} |")
+    return lines
