@@ -32,12 +32,17 @@ from tracker.params import EvidenceParams, SearchParams, TrackerParams
 from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult, Hypotheses
 from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
 from tracker.search.end_moves import end_steps, held_root_steps
-from tracker.search.prior import MotionPrior, predict, wrap_yaw
+from tracker.search.prior import Gaussian, MotionPrior, predict, start_prior, wrap_yaw
 from tracker.search.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
 from tracker.search.solver import PointTarget, Solver, SolverFrame, solver_frame
 from tracker.search.start import height_scale, root_candidates
 
 _TRUNK_FREE = np.array([dof.part in TRUNK_PARTS for dof in DOFS])  # the root's and trunk's freedoms
+
+
+def _gaussian(prior_fn: Objective | None) -> Gaussian | None:
+    """The quadratic form of an objective that is the motion prior; None for any other."""
+    return prior_fn.gaussian if isinstance(prior_fn, MotionPrior) else None
 
 
 def _judged(a: SearchResult, b: SearchResult) -> SearchResult:
@@ -267,7 +272,7 @@ class Tracker:
                 target = PointTarget(anchor.part, anchor.rest, seen * (1 + anchor.surface_m / depth),
                                      ep.measurement_m)  # fmt: skip
                 return self._solve(lik, start, prior, limb, self.params.solver.proposal_iterations,
-                                   (target,), gaussian=prior_fn)  # fmt: skip
+                                   (target,), gaussian=_gaussian(prior_fn))  # fmt: skip
             return self._climb(lik, start, self._local(ep.climb_passes), prior,
                                steps=search_steps(BODY_CHAIN, limb), trunk_shift_m=ep.trunk_shift_m)
 
@@ -308,7 +313,10 @@ class Tracker:
             n = sp.iterations * (1 if search is self.params.search else search.max_passes)
             if dofs is not None:
                 n = sp.proposal_iterations * search.max_passes
-            return self._solve(lik, start, prior_fn, dofs, n, gaussian=prior_fn)
+            gaussian = _gaussian(prior_fn)
+            if gaussian is None and dofs is None:  # the start's and the body fit's: stay near upright
+                gaussian = start_prior(start)
+            return self._solve(lik, start, prior_fn, dofs, n, gaussian=gaussian)
         model = self.model
         climbed = set(range(N_DOF)) if steps is None else {m.dof for step in steps for m in step}
 
@@ -346,13 +354,13 @@ class Tracker:
 
     def _solve(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None,
                dofs: list[int] | None, iterations: int, targets: tuple[PointTarget, ...] = (),
-               gaussian: Objective | None = None) -> SearchResult:
+               gaussian: Gaussian | None = None) -> SearchResult:
         """The ICP solver from `start` over `dofs` (None: the root and trunk for
         `solver.trunk_iterations`, then the whole body), scored by rendering: log-likelihood plus
-        `prior_fn`. `gaussian`, when it is the motion prior, is the solver's own prior term."""
+        `prior_fn`. `gaussian` is the solver's own prior term (the motion prior's, or the start's)."""
         assert self._frame is not None, "the solver's frame is set in step()"
         solver = self._solver()
-        prior = gaussian.gaussian if isinstance(gaussian, MotionPrior) else None
+        prior = gaussian
         state, used = np.asarray(start, np.float64), 0
         if dofs is None and self.params.solver.trunk_iterations:
             trunk = solver.solve(state, prior, iterations=self.params.solver.trunk_iterations,

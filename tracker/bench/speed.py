@@ -299,17 +299,14 @@ def markdown(report: dict) -> str:
     lines += [f"| {r['width']} x {r['height']} | {r['triangles']} | "
               f"{r['whole body_hypotheses_per_s']:.0f} | {r['forearm_hypotheses_per_s']:.0f} |"
               for r in report.get("scaling", [])]
-    lines += ["", "| tracker configuration | frames/s after the start (median) | start s (median) | "
-              "frames/s | CPU s/frame | preprocess ms | detect ms | search ms | evidence ms | "
-              "finish ms | renders/frame | P@10cm | mean mm |",
-              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    columns = ("frames/s after the start (median) | start s (median) | frames/s | CPU s/frame | "
+               "preprocess ms | detect ms | search ms | evidence ms | finish ms | renders/frame | "
+               "P@10cm | mean mm |")
+    rule = "| --- |" + " ---: |" * 12
+    lines += ["", "| tracker configuration | " + columns, rule]
     lines += _config_lines(report["tracker"], lambda r: r["config"])
     if report.get("sizes"):
-        lines += ["", "| solver, image size | frames/s after the start (median) | start s (median) "
-                  "| "
-                  "frames/s | CPU s/frame | preprocess ms | detect ms | search ms | evidence ms | "
-                  "finish ms | renders/frame | P@10cm | mean mm |",
-                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        lines += ["", "| solver, image size | " + columns, rule]
         lines += _config_lines(report["sizes"], lambda r: f"{r['config']}, {r.get('size', '')}")
     return "\n".join(lines) + "\n"
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker.model.skeleton import N_DOF, clamp_to_limits, dof_index
+from tracker.model.skeleton import DOFS, N_DOF, TRUNK_PARTS, clamp_to_limits, dof_index
 from tracker.params import DynamicsParams
 
 _YAW = dof_index("root.yaw")
@@ -51,6 +51,26 @@ class Gaussian:
 
     mean: np.ndarray
     sigma: np.ndarray
+
+
+START_SIGMA = {"t": 0.15, "euler": 0.3, "trunk": 0.15, "limb": 3.0}  # m, rad
+
+
+def start_prior(candidate: np.ndarray) -> Gaussian:
+    """Where the automatic start's solver should stay near: the candidate's root (a heading the
+    start tries, upright on the floor) and an unbent trunk, the limbs free. Without it, one raised
+    arm's points lean and twist the whole body towards them before the arm gets there."""
+    mean = np.array(candidate, dtype=np.float64)
+    sigma = np.empty(N_DOF)
+    for d, dof in enumerate(DOFS):
+        if dof.kind in ("t", "euler"):
+            sigma[d] = START_SIGMA[dof.kind]
+        elif dof.part in TRUNK_PARTS:
+            sigma[d] = START_SIGMA["trunk"]
+            mean[d] = 0.0
+        else:
+            sigma[d] = START_SIGMA["limb"]
+    return Gaussian(mean, sigma)
 
 
 class MotionPrior:
