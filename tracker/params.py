@@ -137,7 +137,7 @@ class SolverParams:
     min_step_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop when no freedom moves more than this")
     from_last_pose: bool = param(True, help="solve from the last pose as well as from the prediction; "
                                  "the rendering keeps the better")
-    start_limb_poses: int = param(6, 0, 32, "poses", "canonical poses per limb solved from at a start, "
+    start_limb_poses: int = param(12, 0, 32, "poses", "canonical poses per limb solved from at a start, "
                                   "the best by rendering")
     proposal_iterations: int = param(4, 0, 20, "", "iterations on a limb for each detection or "
                                      "recovery candidate")

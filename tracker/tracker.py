@@ -354,10 +354,11 @@ class Tracker:
 
     def _solve(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None,
                dofs: list[int] | None, iterations: int, targets: tuple[PointTarget, ...] = (),
-               gaussian: Gaussian | None = None) -> SearchResult:
+               gaussian: Gaussian | None = None, render: bool = True) -> SearchResult:
         """The ICP solver from `start` over `dofs` (None: the root and trunk for
         `solver.trunk_iterations`, then the whole body), scored by rendering: log-likelihood plus
-        `prior_fn`. `gaussian` is the solver's own prior term (the motion prior's, or the start's)."""
+        `prior_fn` (NaN without `render`). `gaussian` is the solver's own prior term (the motion
+        prior's, or the start's)."""
         assert self._frame is not None, "the solver's frame is set in step()"
         solver = self._solver()
         prior = gaussian
@@ -370,11 +371,13 @@ class Tracker:
         solved = solver.solve(state, prior, iterations=iterations, free=free, targets=targets)
         self._iterations += used + solved.iterations
         self._residual_m = solved.data_rms_m
+        if not render:
+            return SearchResult(solved.state, float("nan"), [], 0, [], [], solved.cost)
         score = lik.log_likelihood(self.model.skin_matrices(solved.state[None]))
         if prior_fn is not None:
             score = score + prior_fn(solved.state[None])
         return SearchResult(solved.state, float(score[0]), [float(score[0])], 1,
-                            [solved.state[None]], [np.asarray(score, np.float64)])
+                            [solved.state[None]], [np.asarray(score, np.float64)], solved.cost)
 
     def _solver(self) -> Solver:
         """The solver of this body on this frame, made once per (body, frame)."""
@@ -492,8 +495,11 @@ class Tracker:
         """Climb limb k (of RESTART_LIBRARY) one pass from each of `poses` (values of `dofs`),
         the rest of the body held; the best two more passes; kept if it beats `best`."""
         parts = self._limb_parts(k)
-        steps = search_steps(BODY_CHAIN, [d for d, dof in enumerate(DOFS) if dof.part in parts])
+        limb = [d for d, dof in enumerate(DOFS) if dof.part in parts]
         cands = with_limb_poses(best.state, dofs, poses)
+        if self._icp:
+            return self._solve_limb_poses(lik, best, limb, cands, prior_fn)
+        steps = search_steps(BODY_CHAIN, limb)
         one, two = self._local(1, end_moves=end_moves), self._local(2, end_moves=end_moves)
         climbed = [self._climb(lik, c, one, prior_fn, steps=steps) for c in cands]
         if self._icp:
@@ -515,6 +521,24 @@ class Tracker:
         return SearchResult(won.state, won.score, [*best.pass_scores, won.score],
                             spent + again.hypotheses, best.tried_states + won.tried_states,
                             best.tried_scores + won.tried_scores)  # fmt: skip
+
+    def _solve_limb_poses(self, lik: DepthLikelihood, best: SearchResult, limb: list[int],
+                          cands: np.ndarray, prior_fn: Objective | None) -> SearchResult:
+        """The solver's `_climb_limb_poses`: the limb solved from each candidate, the one the
+        solver's own objective likes best kept if it beats the current pose by that objective,
+        then rendered. (Judged by rendering instead, the start kept an arm down where it was raised
+        on four of eleven benchmark recordings: the rendering prefers a limb hidden behind the body
+        to one a little off, the solver's points do not; mean start error 72 mm against 55 mm.)"""
+        gaussian = _gaussian(prior_fn)
+        n = self.params.solver.proposal_iterations
+        solved = [self._solve(lik, c, prior_fn, limb, n, gaussian=gaussian, render=False) for c in cands]
+        top = min(solved, key=lambda r: r.cost)
+        won = self._solve(lik, top.state, prior_fn, limb, n, gaussian=gaussian)
+        if not won.score > best.score:
+            return replace(best, hypotheses=best.hypotheses + won.hypotheses)
+        return SearchResult(won.state, won.score, [*best.pass_scores, won.score],
+                            best.hypotheses + won.hypotheses, best.tried_states + won.tried_states,
+                            best.tried_scores + won.tried_scores, won.cost)  # fmt: skip
 
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
         """Try nearby overall scales, then arm and leg lengths; keep whatever fits best. Only one

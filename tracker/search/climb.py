@@ -73,6 +73,7 @@ class SearchResult:
     hypotheses: int
     tried_states: list[np.ndarray] = field(default_factory=list)
     tried_scores: list[np.ndarray] = field(default_factory=list)
+    cost: float = float("nan")  # the ICP solver's objective at `state` (nats); NaN from the climb
 
     def best_tried(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The k best distinct hypotheses evaluated, best first."""
