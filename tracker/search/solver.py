@@ -30,7 +30,7 @@ from tracker.model.skeleton import LOWER, N_DOF, PARTS, UPPER
 from tracker.observe.preprocess import Preprocessed
 from tracker.params import SolverParams
 from tracker.search.prior import Gaussian, wrap_yaw
-from tracker.search.terms import collision_rows, data_rows, free_space_rows
+from tracker.search.terms import accumulate, collision_rows, data_rows, free_space_rows, symmetrise
 
 # Capsule pairs that must not overlap: a forearm or hand in the trunk, one leg in the other.
 _TRUNK = ("pelvis", "abdomen", "chest")
@@ -205,7 +205,7 @@ class Solver:
         return {
             "data": (r_d, j_d, np.full(len(r_d), f.pixels_per_point / self.scale_m)),
             "free_space": (r_f[owing], j_f[owing], np.full(written, free_weight)),
-            "collision": (r_c, j_c, np.full(len(r_c), 0.5 / p.collision_m**2)),
+            "collision": (r_c, j_c, np.full(len(r_c), 0.5 / p.collision_m**2)),  # 0.5 r^2 / sigma^2
         }
 
     def _rows(self, state: np.ndarray, prior: Gaussian | None, targets: tuple[PointTarget, ...]) -> _Rows:
@@ -214,18 +214,9 @@ class Solver:
         delta = self.params.huber_m
         cost, hessian, gradient = 0.0, np.zeros((N_DOF, N_DOF)), np.zeros(N_DOF)
         for name, (r, j, c) in terms.items():
-            if not len(r):
-                continue
-            if name == "collision":  # plain quadratic: 0.5 r^2 / sigma^2
-                w = 2.0 * c
-                cost += float(np.sum(c * r * r))
-            else:  # Huber: r^2 / 2 delta inside, |r| - delta / 2 beyond; IRLS weight 1 / max(|r|, delta)
-                a = np.abs(r)
-                cost += float(np.sum(c * np.where(a <= delta, 0.5 * r * r / delta, a - 0.5 * delta)))
-                w = c / np.maximum(a, delta)
-            wj = j * w[:, None]
-            hessian += j.T @ wj
-            gradient += wj.T @ r
+            if len(r):
+                cost += accumulate(r, j, c, 0.0 if name == "collision" else delta, hessian, gradient)
+        symmetrise(hessian)
         for target in targets:
             x = chain.points(np.array([target.part]), target.rest[None])[0]
             jac = chain.point_jacobian(target.part, x)

@@ -213,3 +213,46 @@ def collision_rows(pairs, share, cap_part, cap_ends, cap_radii, rot, pos, origin
             if moves[k2, d]:
                 v -= point_velocity(x2, d, axes, pivots)
             j_out[k, d] = -(normal @ v)
+
+
+@numba.njit(cache=True)
+def accumulate(r, j, weight, delta, hessian, gradient):
+    """Add rows (M,) r and (M, D) j, each costing `weight` (M,) per nat, to the normal equations
+    (hessian (D, D), gradient (D,), in place); returns their cost. Huber with `delta` > 0: r^2 / 2
+    delta inside, |r| - delta / 2 beyond, reweighted by 1 / max(|r|, delta); plain r^2 with
+    delta = 0. Only a row's nonzero columns are visited (a hand's row has 20 of 45)."""
+    n_dof = j.shape[1]
+    cols = np.empty(n_dof, dtype=np.int64)
+    cost = 0.0
+    for i in range(len(r)):
+        a = abs(r[i])
+        if delta > 0.0:
+            if a <= delta:
+                cost += weight[i] * 0.5 * r[i] * r[i] / delta
+            else:
+                cost += weight[i] * (a - 0.5 * delta)
+            w = weight[i] / max(a, delta)
+        else:
+            cost += weight[i] * r[i] * r[i]
+            w = 2.0 * weight[i]
+        m = 0
+        for d in range(n_dof):
+            if j[i, d] != 0.0:
+                cols[m] = d
+                m += 1
+        for x in range(m):
+            cx = cols[x]
+            wjx = w * j[i, cx]
+            gradient[cx] += wjx * r[i]
+            for y in range(x, m):
+                hessian[cx, cols[y]] += wjx * j[i, cols[y]]
+    return cost
+
+
+@numba.njit(cache=True)
+def symmetrise(hessian):
+    """Copy the upper triangle `accumulate` fills into the lower one."""
+    n = hessian.shape[0]
+    for x in range(n):
+        for y in range(x + 1, n):
+            hessian[y, x] = hessian[x, y]
