@@ -139,6 +139,7 @@ class SolverParams:
                                  "the rendering keeps the better")
     start_limb_poses: int = param(12, 0, 32, "poses", "canonical poses per limb solved from at a start, "
                                   "the best by rendering")
+    start_target_m: float = param(0.01, 0.002, 0.2, "m", "std of a detection pulling its part at the start")
     proposal_iterations: int = param(4, 0, 20, "", "iterations on a limb for each detection or "
                                      "recovery candidate")
 

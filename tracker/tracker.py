@@ -35,7 +35,7 @@ from tracker.search.end_moves import end_steps, held_root_steps
 from tracker.search.prior import Gaussian, MotionPrior, predict, start_prior, wrap_yaw
 from tracker.search.recovery import LimbGrid, limb_grids, recovery_candidates, unexplained_patch
 from tracker.search.solver import PointTarget, Solver, SolverFrame, solver_frame
-from tracker.search.start import height_scale, root_candidates
+from tracker.search.start import height_scale, root_candidates, start_targets
 
 _TRUNK_FREE = np.array([dof.part in TRUNK_PARTS for dof in DOFS])  # the root's and trunk's freedoms
 
@@ -77,6 +77,7 @@ class Tracker:
         self._solver_cache: Solver | None = None
         self._iterations = 0  # the solver's, this frame
         self._residual_m = float("nan")
+        self._start_detections: list[Detection] = []  # what the start's solves are pulled towards
 
     @classmethod
     def resume(cls, params: TrackerParams, last: FrameResult, before: FrameResult | None = None) -> Tracker:
@@ -140,6 +141,7 @@ class Tracker:
         self._solver_cache, self._iterations, self._residual_m = None, 0, float("nan")
         self._frame = solver_frame(frame, pre, self.params.solver) if self._icp else None
         if self.state is None:
+            self._start_detections = [d for d in detections if d.score >= self.params.evidence.min_score]
             result, prior_fn = self._start(pre, lik), None
             tracked, status = result.state, "started"
         else:
@@ -215,16 +217,31 @@ class Tracker:
         dyn = self.params.dynamics
 
         prior_fn = MotionPrior(prev, vel, dyn)
-        result = self._climb(lik, predict(prev, vel, dyn), self.params.search, prior_fn)
-        if self._icp and self.params.solver.from_last_pose:  # the judge keeps the better
-            still = self._climb(lik, prev, self.params.search, prior_fn)
-            result = _judged(result, still)
+        predicted = predict(prev, vel, dyn)
+        result = self._climb(lik, predicted, self.params.search, prior_fn)
+        if self._icp:
+            result = self._judge_candidates(lik, result, prev, predicted, prior_fn)
         tracked = result.state
         every = self.params.search.restart_every
         if every and index % every == 0:
             limb = (index // every) % len(RESTART_LIBRARY)
             result = self._restart_limbs(lik, result, None, prior_fn, [limb])
         return self._recover(lik, result, prior_fn), prior_fn, tracked
+
+    def _judge_candidates(self, lik: DepthLikelihood, solved: SearchResult, prev: np.ndarray,
+                          predicted: np.ndarray, prior_fn: Objective) -> SearchResult:
+        """The frame's candidates besides the solver's from the prediction, rendered and judged:
+        the solver's from the last pose (`solver.from_last_pose`), and the prediction and the last
+        pose as they are, so that a solve that made things worse is not kept."""
+        result = solved
+        if self.params.solver.from_last_pose:
+            result = _judged(result, self._climb(lik, prev, self.params.search, prior_fn))
+        raw = np.stack([predicted, prev])
+        scores = lik.log_likelihood(self.model.skin_matrices(raw)) + prior_fn(raw)
+        for state, score in zip(raw, scores, strict=True):
+            result = _judged(result, SearchResult(state, float(score), [float(score)], 1, [state[None]],
+                                                  [np.array([score])]))  # fmt: skip
+        return result
 
     def _local(self, passes: int, scale: float = 1.0, limb_poses: bool = False,
                end_moves: bool = True) -> SearchParams:
@@ -313,10 +330,11 @@ class Tracker:
             n = sp.iterations * (1 if search is self.params.search else search.max_passes)
             if dofs is not None:
                 n = sp.proposal_iterations * search.max_passes
-            gaussian = _gaussian(prior_fn)
+            gaussian, targets = _gaussian(prior_fn), ()
             if gaussian is None and dofs is None:  # the start's and the body fit's: stay near upright
                 gaussian = start_prior(start)
-            return self._solve(lik, start, prior_fn, dofs, n, gaussian=gaussian)
+                targets = start_targets(self.model, start, self._start_detections, sp.start_target_m)
+            return self._solve(lik, start, prior_fn, dofs, n, targets, gaussian=gaussian)
         model = self.model
         climbed = set(range(N_DOF)) if steps is None else {m.dof for step in steps for m in step}
 

@@ -10,11 +10,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from tracker.evidence.propagate import anchors
 from tracker.io.recording import JOINT_NAMES
 from tracker.model.body import BodyModel
 from tracker.model.shape import DEFAULT_HEIGHT_M
 from tracker.model.skeleton import BODY_TO_CAMERA, dof_index
+from tracker.observe.detect import Detection
 from tracker.observe.preprocess import Preprocessed, up_from_floor
+from tracker.search.solver import PointTarget
 
 PELVIS_HEIGHT_RATIO = 0.53  # pelvis (hip centres) above the floor, as a share of stature
 SURFACE_TO_AXIS_M = 0.08  # the visible front surface lies this far in front of the body axis
@@ -118,3 +121,35 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.eye(3) if c > 0 else -np.eye(3)
     k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
     return np.eye(3) + k + k @ k / (1 + c)
+
+
+def start_targets(model: BodyModel, state: np.ndarray, detections: list[Detection],
+                  sigma_m: float) -> tuple[PointTarget, ...]:
+    """The start's detections as the solver's point targets for a candidate `state`: the best head
+    on the head, hands and feet on the side of the body they are on in that candidate (the more
+    leftward of two on the left), each anchor's point pulled to where it would be seen there.
+
+    A standing start's arms hang down; a raised arm's points then pull the trunk and head towards
+    them instead (a start on the bundled jumps put the head 30 cm off); its hand detection pulls
+    the arm up first."""
+    by_label = anchors(model)
+    world = model.world_transforms(state[None])[0]
+    left = world[0, :3, 0]  # the body's left, camera frame
+    pelvis = world[0, :3, 3]
+    out = []
+    for label in ("head", "hand", "foot"):
+        found = sorted((d for d in detections if d.label == label), key=lambda d: -d.score)
+        if label == "head":
+            pairs = list(zip(found[:1], by_label["head"], strict=False))
+        else:
+            two = sorted(found[:2], key=lambda d: -float((np.asarray(d.position) - pelvis) @ left))
+            side = {a.name[0]: a for a in by_label[label]}  # "l", "r"
+            if len(two) == 2:
+                pairs = [(two[0], side["l"]), (two[1], side["r"])]
+            else:
+                pairs = [(d, side["l" if (np.asarray(d.position) - pelvis) @ left > 0 else "r"]) for d in two]
+        for det, anchor in pairs:
+            seen = np.asarray(det.position, np.float64)
+            target = seen * (1.0 + anchor.surface_m / float(np.linalg.norm(seen)))
+            out.append(PointTarget(anchor.part, anchor.rest, target, sigma_m))
+    return tuple(out)
