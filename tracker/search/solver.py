@@ -226,10 +226,11 @@ class Solver:
             hessian += w * jac.T @ jac
             gradient += w * jac.T @ r
         if prior is not None:
+            w = self.params.prior_weight
             r = wrap_yaw(state - prior.mean) / prior.sigma
-            cost += 0.5 * float(r @ r)
-            hessian[np.diag_indices(N_DOF)] += 1.0 / prior.sigma**2
-            gradient += r / prior.sigma
+            cost += 0.5 * w * float(r @ r)
+            hessian[np.diag_indices(N_DOF)] += w / prior.sigma**2
+            gradient += w * r / prior.sigma
         r_d = terms["data"][0]
         rms = float(np.sqrt(np.mean(r_d**2))) if len(r_d) else float("nan")
         return _Rows(cost, hessian, gradient, rms)
