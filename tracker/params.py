@@ -131,7 +131,8 @@ class SolverParams:
     tolerance_m: float = param(0.03, 0.0, 0.3, "m", "how far beside the subject the body may reach")
     sample_spacing_m: float = param(0.04, 0.015, 0.1, "m", "spacing of the body's surface samples")
     unknown_px: int = param(3, 0, 10, "px", "unmeasured pixels this near the subject cost nothing")
-    prior_weight: float = param(1.0, 0.0, 100.0, "x", "weight of the motion prior in the solver (not in the judge)")
+    prior_weight: float = param(1.0, 0.0, 100.0, "x", "weight of the motion prior in the solver "
+                                "(the judge's is always 1)")
     collision_m: float = param(0.003, 0.0005, 0.05, "m", "overlap of two limbs worth half a nat")
     collision_share: float = param(0.8, 0.3, 1.0, "", "share of two capsules' radii they may overlap to")
     damping: float = param(1e-3, 1e-6, 10.0, "", "Levenberg-Marquardt damping to begin with")

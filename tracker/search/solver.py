@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import cv2
+import numba
 import numpy as np
 
 from tracker.io.recording import Frame, Intrinsics
@@ -240,22 +241,35 @@ def _lm_step(hessian: np.ndarray, gradient: np.ndarray, lam: float, free: np.nda
              x: np.ndarray) -> np.ndarray:
     """The damped Gauss-Newton step over the free freedoms; a freedom at a limit that the step
     would push beyond is held and the step solved again without it."""
+    return _damped_step(hessian, gradient, lam, free, x, LOWER, UPPER)
+
+
+@numba.njit(cache=True)
+def _damped_step(hessian, gradient, lam, free, x, lower, upper):
+    n = len(x)
     active = free.copy()
-    step = np.zeros(N_DOF)
+    step = np.zeros(n)
     for _ in range(3):
         idx = np.flatnonzero(active)
-        if not len(idx):
-            return step
-        h = hessian[np.ix_(idx, idx)]
-        h = h + lam * (np.diag(np.diag(h)) + 1e-6 * np.eye(len(idx)))
-        try:
-            sub = -np.linalg.solve(h, gradient[idx])
-        except np.linalg.LinAlgError:
-            sub = -gradient[idx] / np.maximum(np.diag(h), 1e-9)
-        step = np.zeros(N_DOF)
-        step[idx] = sub
-        pushing = active & (((x <= LOWER + 1e-9) & (step < 0)) | ((x >= UPPER - 1e-9) & (step > 0)))
-        if not pushing.any():
+        m = len(idx)
+        if m == 0:
+            return np.zeros(n)
+        h = np.empty((m, m))
+        g = np.empty(m)
+        for a in range(m):
+            g[a] = gradient[idx[a]]
+            for b in range(m):
+                h[a, b] = hessian[idx[a], idx[b]]
+            h[a, a] += lam * h[a, a] + 1e-6 * lam + 1e-12
+        sub = -np.linalg.solve(h, g)
+        step = np.zeros(n)
+        pushing = False
+        for a in range(m):
+            d = idx[a]
+            step[d] = sub[a]
+            if (x[d] <= lower[d] + 1e-9 and sub[a] < 0) or (x[d] >= upper[d] - 1e-9 and sub[a] > 0):
+                active[d] = False
+                pushing = True
+        if not pushing:
             break
-        active &= ~pushing
     return step

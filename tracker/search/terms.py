@@ -36,7 +36,7 @@ def _velocity_dot(n0, n1, n2, x0, x1, x2, d, axes, pivots):
     return n0 * (a1 * r2 - a2 * r1) + n1 * (a2 * r0 - a0 * r2) + n2 * (a0 * r1 - a1 * r0)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def data_rows(points, cap_part, cap_ends, cap_radii, rot, pos, origins, axes, pivots, moves, r_out, j_out):
     """Per point (N, 3): signed distance to its nearest capsule's surface in r_out (N,), its row in
     j_out (N, D); returns the capsule each point went to (N,), -1 for none."""
@@ -215,7 +215,7 @@ def collision_rows(pairs, share, cap_part, cap_ends, cap_radii, rot, pos, origin
             j_out[k, d] = -(normal @ v)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def accumulate(r, j, weight, delta, hessian, gradient):
     """Add rows (M,) r and (M, D) j, each costing `weight` (M,) per nat, to the normal equations
     (hessian (D, D), gradient (D,), in place); returns their cost. Huber with `delta` > 0: r^2 / 2
