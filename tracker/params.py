@@ -137,7 +137,7 @@ class SolverParams:
     collision_share: float = param(0.8, 0.3, 1.0, "", "share of two capsules' radii they may overlap to")
     damping: float = param(1e-3, 1e-6, 10.0, "", "Levenberg-Marquardt damping to begin with")
     min_step_rad: float = param(1e-3, 1e-6, 0.1, "rad", "stop when no freedom moves more than this")
-    from_last_pose: bool = param(True, help="solve from the last pose as well as from the prediction; "
+    from_last_pose: bool = param(False, help="solve from the last pose as well as from the prediction; "
                                  "the rendering keeps the better")
     start_limb_poses: int = param(12, 0, 32, "poses", "canonical poses per limb solved from at a start, "
                                   "the best by rendering")

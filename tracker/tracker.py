@@ -218,9 +218,10 @@ class Tracker:
 
         prior_fn = MotionPrior(prev, vel, dyn)
         predicted = predict(prev, vel, dyn)
-        result = self._climb(lik, predicted, self.params.search, prior_fn)
         if self._icp:
-            result = self._judge_candidates(lik, result, prev, predicted, prior_fn)
+            result = self._solve_frame(lik, prev, predicted, prior_fn)
+        else:
+            result = self._climb(lik, predicted, self.params.search, prior_fn)
         tracked = result.state
         every = self.params.search.restart_every
         if every and index % every == 0:
@@ -228,20 +229,22 @@ class Tracker:
             result = self._restart_limbs(lik, result, None, prior_fn, [limb])
         return self._recover(lik, result, prior_fn), prior_fn, tracked
 
-    def _judge_candidates(self, lik: DepthLikelihood, solved: SearchResult, prev: np.ndarray,
-                          predicted: np.ndarray, prior_fn: Objective) -> SearchResult:
-        """The frame's candidates besides the solver's from the prediction, rendered and judged:
-        the solver's from the last pose (`solver.from_last_pose`), and the prediction and the last
-        pose as they are, so that a solve that made things worse is not kept."""
-        result = solved
-        if self.params.solver.from_last_pose:
-            result = _judged(result, self._climb(lik, prev, self.params.search, prior_fn))
-        raw = np.stack([predicted, prev])
-        scores = lik.log_likelihood(self.model.skin_matrices(raw)) + prior_fn(raw)
-        for state, score in zip(raw, scores, strict=True):
-            result = _judged(result, SearchResult(state, float(score), [float(score)], 1, [state[None]],
-                                                  [np.array([score])]))  # fmt: skip
-        return result
+    def _solve_frame(self, lik: DepthLikelihood, prev: np.ndarray, predicted: np.ndarray,
+                     prior_fn: MotionPrior) -> SearchResult:
+        """The solver's search of a tracked frame: solved from the prediction and (with
+        `solver.from_last_pose`) from the last pose; those and the prediction and the last pose as
+        they are (so that a solve that made things worse is not kept) rendered in one batch and
+        judged by log-likelihood plus prior."""
+        sp = self.params.solver
+        starts = [predicted, prev] if sp.from_last_pose else [predicted]
+        solved = [self._solve(lik, s, prior_fn, None, sp.iterations, gaussian=prior_fn.gaussian,
+                              render=False) for s in starts]  # fmt: skip
+        states = np.stack([r.state for r in solved] + [predicted, prev])
+        scores = lik.log_likelihood(self.model.skin_matrices(states)) + prior_fn(states)
+        k = int(np.argmax(scores))
+        cost = solved[k].cost if k < len(solved) else float("nan")
+        return SearchResult(states[k], float(scores[k]), [float(v) for v in scores], len(states),
+                            [states], [np.asarray(scores, np.float64)], cost)  # fmt: skip
 
     def _local(self, passes: int, scale: float = 1.0, limb_poses: bool = False,
                end_moves: bool = True) -> SearchParams:

@@ -104,7 +104,7 @@ def joint_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray
     """
     h, w = rendered.shape
     k = intrinsics if intrinsics.width == w else intrinsics.scaled(w / intrinsics.width)
-    part = mesh.bone_indices[np.arange(mesh.n_vertices), np.argmax(mesh.bone_weights, axis=1)]
+    joint_masks, arm_masks = _vertex_masks(mesh)
     v = vertices.astype(np.float64)
     z = v[:, 2]
     view = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
@@ -121,8 +121,8 @@ def joint_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray
     matched = measured & (np.abs(np.nan_to_num(res)) < MATCH_M)
     out = np.zeros((4, len(JOINT_NAMES)))
     out[2] = np.nan
-    for j, name in enumerate(JOINT_NAMES):
-        mine = inside & np.isin(part, [PARTS[p] for p in JOINT_PARTS[name]])
+    for j in range(len(JOINT_NAMES)):
+        mine = inside & joint_masks[j]
         n = int(mine.sum())
         if n == 0:
             continue
@@ -135,9 +135,9 @@ def joint_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray
     v_px, u_px = np.nonzero(labels)
     patch = labels[v_px, u_px] - 1
     gap, area = [], []
-    for roots, joints in ARMS.values():
-        root = v[np.isin(part, [PARTS[p] for p in roots])].mean(axis=0)
-        arm = v[np.isin(part, [PARTS[p] for p in JOINT_PARTS[joints[-1]] + roots])]
+    for root_mask, arm_mask in arm_masks:
+        root = v[root_mask].mean(axis=0)
+        arm = v[arm_mask]
         reach = float(np.linalg.norm(arm - root, axis=1).max())
         scale = k.fx / root[2]  # pixels per metre at the shoulder
         d = np.hypot(u_px - (k.fx * root[0] / root[2] + k.cx), v_px - (k.fy * root[1] / root[2] + k.cy))
@@ -151,6 +151,26 @@ def joint_evidence(mesh: SkinnedMesh, vertices: np.ndarray, rendered: np.ndarray
         mine = (np.argmin(gaps, axis=0) == a) & (gaps[a] < 1.0)
         out[3, [JOINT_NAMES.index(j) for j in joints]] = size[mine].sum() / area[a]
     return JointEvidence(*out)
+
+
+_MASKS: dict[int, tuple[SkinnedMesh, tuple]] = {}  # by mesh identity; a few bodies at a time
+
+
+def _vertex_masks(mesh: SkinnedMesh) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """Per joint (16, V) which vertices its parts carry most, and per arm its root's and its
+    whole reach's vertices: fixed for a mesh, so made once per mesh (every frame needs them)."""
+    held = _MASKS.get(id(mesh))
+    if held is not None and held[0] is mesh:
+        return held[1]
+    part = mesh.bone_indices[np.arange(mesh.n_vertices), np.argmax(mesh.bone_weights, axis=1)]
+    joints = np.array([np.isin(part, [PARTS[p] for p in JOINT_PARTS[name]]) for name in JOINT_NAMES])
+    arms = [(np.isin(part, [PARTS[p] for p in roots]),
+             np.isin(part, [PARTS[p] for p in JOINT_PARTS[names[-1]] + roots]))
+            for roots, names in ARMS.values()]  # fmt: skip
+    if len(_MASKS) >= 8:
+        _MASKS.clear()
+    _MASKS[id(mesh)] = (mesh, (joints, arms))
+    return joints, arms
 
 
 def _unexplained_patches(residual: np.ndarray) -> tuple[np.ndarray, int]:

@@ -33,9 +33,11 @@ class DepthLikelihood:
         self.subject_pixels = 0
         self.evaluated = 0  # hypotheses scored, and in how many calls (batches), so far
         self.calls = 0
+        self._residual: tuple[bytes, np.ndarray, np.ndarray] | None = None  # the last pose's
 
     def set_mesh(self, mesh: SkinnedMesh) -> None:
         self.renderer.set_mesh(mesh)
+        self._residual = None
 
     def set_frame(self, subject_depth: np.ndarray, surface: np.ndarray | None = None) -> None:
         """The measured subject depth (metres, 0 elsewhere) at full resolution, and what may hide
@@ -47,6 +49,7 @@ class DepthLikelihood:
             z = cv2.resize(z, size, interpolation=cv2.INTER_NEAREST)
             hide = None if hide is None else cv2.resize(hide, size, interpolation=cv2.INTER_NEAREST)
         self.subject = z
+        self._residual = None
         self.subject_pixels = int(np.count_nonzero(z))
         self.renderer.set_observation(z, hide)
 
@@ -73,8 +76,12 @@ class DepthLikelihood:
         """Rendered depth of one pose and its residual against the subject (metres).
 
         Residual: rendered - measured where both exist, +T where only the body is (unless a
-        surface hides it there), -T where only the subject is, NaN elsewhere.
+        surface hides it there), -T where only the subject is, NaN elsewhere. The same pose asked
+        again on the same frame (the recovery's, then the result's) is not rendered again.
         """
+        key = np.ascontiguousarray(skin_matrix).tobytes()
+        if self._residual is not None and self._residual[0] == key:
+            return self._residual[1], self._residual[2]
         rendered = self.renderer.render_depth(skin_matrix[None])[0]
         t = self.params.truncation_m
         body, subj = rendered > 0, self.subject > 0
@@ -88,6 +95,9 @@ class DepthLikelihood:
             hidden = pixel_errors(rendered, self.subject, self.error_model, surface) == 0
             res[body & ~subj & ~hidden] = t
         res[subj & ~body] = -t
+        rendered.setflags(write=False)  # shared with the next caller of the same pose
+        res.setflags(write=False)
+        self._residual = (key, rendered, res)
         return rendered, res
 
     def close(self) -> None:
