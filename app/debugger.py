@@ -347,12 +347,18 @@ class Debugger:
         return (len(times) - 1) / (times[-1] - times[0])
 
     def stats_line(self, now: float | None = None) -> str:
-        """Tracker fps, hypotheses and accepted detections of the shown frame, playback rate, progress."""
+        """Tracker fps, hypotheses, the solver's iterations and residual and accepted detections of
+        the shown frame, playback rate, progress."""
         session = self.session
         recent = session.store.items()[-10:]
         tracker_fps = len(recent) / sum(s.seconds for s in recent) if recent else 0.0
         stored = session.store.get(self.frame_index)
         hypotheses = "-" if stored is None else str(stored.result.diagnostics.n_hypotheses)
+        solver = ""
+        if stored is not None and stored.result.diagnostics.solver_iterations:
+            d = stored.result.diagnostics
+            solver = (f"solver {d.solver_iterations} iterations, "
+                      f"residual {d.solver_residual_m * 1000:.0f} mm · ")
         accepted = 0 if stored is None else sum(d.status == "accepted" for d in detections_of(stored.result))
         if session.error is not None:
             worker = f"⚠ {session.error}"
@@ -361,7 +367,7 @@ class Debugger:
         else:
             worker = "all tracked" if session.finished else "idle"
         return (
-            f"tracker **{tracker_fps:.2f} fps** · {hypotheses} hypotheses/frame · "
+            f"tracker **{tracker_fps:.2f} fps** · {hypotheses} hypotheses/frame · {solver}"
             f"{accepted} accepted detections · playback {self.playback_fps(now):.1f} fps · "
             f"tracked {len(session.store)}/{len(self.recording)} ({worker})"
         )

@@ -51,6 +51,9 @@ def series(store: ResultStore, gt: np.ndarray | None) -> dict[str, np.ndarray]:
         out["error_mm"] = np.array(err, np.float64)
     out["log_likelihood"] = np.array([s.result.estimate.log_likelihood for s in items], np.float64)
     out["started"] = np.array([s.result.estimate.status == "started" for s in items], bool)
+    out["solver_iterations"] = np.array([s.result.diagnostics.solver_iterations for s in items], np.float64)
+    out["solver_residual_mm"] = np.array([s.result.diagnostics.solver_residual_m * 1000.0 for s in items],
+                                         np.float64)  # fmt: skip
     for stage in STAGES:
         out[stage] = np.array([s.result.diagnostics.timings.get(stage, 0.0) * 1000.0 for s in items],
                               np.float64)  # fmt: skip
@@ -91,6 +94,13 @@ class Panels:
                 title="time per stage (ms; automatic starts left out)", scales=x_scale, axes=axes,
                 height=170,
             )  # fmt: skip
+            self.solver_plot = gui.add_uplot(
+                (np.zeros(1),) * 3,
+                ({"label": "frame"}, {"label": "iterations", "stroke": "#6a4c93", "width": 1.2},
+                 {"label": "residual (mm)", "stroke": "#f77f00", "width": 1.2}),
+                title="ICP solver: iterations and RMS point-to-body distance (mm)", scales=x_scale,
+                axes=axes, height=150,
+            )  # fmt: skip
         self.panel.dock_left()
         self.panel.set_width(400)
         self._plotted = -1
@@ -119,3 +129,7 @@ class Panels:
         tracked = ~data["started"]  # an automatic start takes ten times a frame: it would flatten the rest
         if tracked.any():
             self.time_plot.data = (data["frame"][tracked], *(data[stage][tracked] for stage in STAGES))
+        solved = np.isfinite(data["solver_residual_mm"])  # frames the hill climb tracked have none
+        if solved.any():
+            self.solver_plot.data = (data["frame"][solved], data["solver_iterations"][solved],
+                                     data["solver_residual_mm"][solved])  # fmt: skip

@@ -120,6 +120,8 @@ class ResultWriter:
         self.confidence = np.zeros((n, len(JOINT_NAMES)), np.float32)
         self.seconds = np.zeros(n)
         self.hypotheses = np.zeros(n, np.int32)
+        self.solver_iterations = np.zeros(n, np.int16)
+        self.solver_residual = np.full(n, np.nan, np.float32)
         self.status = np.full(n, "untracked", dtype="<U10")
         self.stages = {k: np.zeros(n) for k in STAGES}
         self.judged = {k: np.zeros(n, np.int16) for k in JUDGED}
@@ -132,6 +134,7 @@ class ResultWriter:
         self.joints[i], self.state[i], self.log_likelihood[i] = e.joints, e.state, e.log_likelihood
         self.confidence[i], self.seconds[i] = e.joint_confidence, seconds
         self.hypotheses[i], self.status[i] = d.n_hypotheses, e.status
+        self.solver_iterations[i], self.solver_residual[i] = d.solver_iterations, d.solver_residual_m
         for k in STAGES:
             self.stages[k][i] = d.timings.get(k, 0.0)
         for k in JUDGED:
@@ -156,6 +159,8 @@ class ResultWriter:
             log_likelihood=self.log_likelihood.copy(),
             params=self.params.to_json(),
             extras={"hypotheses": self.hypotheses.copy(), "status": self.status.copy(),
+                    "solver_iterations": self.solver_iterations.copy(),
+                    "solver_residual_m": self.solver_residual.copy(),
                     "body_shape": np.array(body), "joint_confidence": self.confidence.copy(), **smoothed,
                     **{f"seconds_{k}": v.copy() for k, v in self.stages.items()},
                     **{f"detections_{k}": v.copy() for k, v in self.judged.items()}},

@@ -76,7 +76,6 @@ class Tracker:
         self._frame: SolverFrame | None = None  # the ICP solver's view of this frame
         self._solver_cache: Solver | None = None
         self._iterations = 0  # the solver's, this frame
-        self._residual_m = float("nan")
         self._start_detections: list[Detection] = []  # what the start's solves are pulled towards
 
     @classmethod
@@ -138,7 +137,7 @@ class Tracker:
         lik.set_frame(pre.subject_depth,
                       hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None)
         t1 = time.perf_counter()
-        self._solver_cache, self._iterations, self._residual_m = None, 0, float("nan")
+        self._solver_cache, self._iterations = None, 0
         self._frame = solver_frame(frame, pre, self.params.solver) if self._icp else None
         if self.state is None:
             self._start_detections = [d for d in detections if d.score >= self.params.evidence.min_score]
@@ -201,7 +200,8 @@ class Tracker:
             pass_scores=result.pass_scores, detections=detections, outcomes=assoc.outcomes,
             rendered=rendered, residual=residual, vertices=vertices, mean_pixel_error=mean_err,
             unexplained=unexplained, preprocessed=pre, timings=timings,
-            solver_iterations=self._iterations, solver_residual_m=self._residual_m,
+            solver_iterations=self._iterations,
+            solver_residual_m=self._solver().data_rms_m(best) if self._frame is not None else float("nan"),
         ))  # fmt: skip
 
     # --- parts ------------------------------------------------------------------------
@@ -391,7 +391,6 @@ class Tracker:
         free = None if dofs is None else np.isin(np.arange(N_DOF), dofs)
         solved = solver.solve(state, prior, iterations=iterations, free=free, targets=targets)
         self._iterations += used + solved.iterations
-        self._residual_m = solved.data_rms_m
         if not render:
             return SearchResult(solved.state, float("nan"), [], 0, [], [], solved.cost)
         score = lik.log_likelihood(self.model.skin_matrices(solved.state[None]))

@@ -141,6 +141,10 @@ class Solver:
         """The objective at `state` (nats)."""
         return self._rows(state, prior, targets).cost
 
+    def data_rms_m(self, state: np.ndarray) -> float:
+        """Root mean square distance of the subject points from the body at `state` (metres)."""
+        return self._rows(state, None, ()).data_rms_m
+
     def residuals(self, state: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Each kernel term's owing residuals and Jacobian rows at `state` (copies), for tests and
         plots: {"data", "free_space", "collision"} -> ((M,), (M, D))."""
