@@ -179,7 +179,7 @@ def test_a_detection_driven_candidate_beats_a_wrong_solver_result(model: BodyMod
         pre = preprocess(frame)
         lik = tracker._likelihood(frame)
         lik.set_frame(pre.subject_depth)
-        tracker._frame = solver_frame(frame, pre, tracker.params.solver)
+        tracker._solver_view = solver_frame(frame, pre, tracker.params.solver)
         score = float(lik.log_likelihood(model.skin_matrices(wrong[None]))[0])
         result = SearchResult(wrong, score, [score], 1, [wrong[None]], [np.array([score])])
         left = anchors(model)["hand"][0]

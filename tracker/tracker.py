@@ -73,7 +73,7 @@ class Tracker:
         self.previous: Preprocessed | None = None
         self.lost_count = 0
         self._grids: tuple[BodyModel, list[LimbGrid]] | None = None  # recovery's, for this body
-        self._frame: SolverFrame | None = None  # the ICP solver's view of this frame
+        self._solver_view: SolverFrame | None = None  # the ICP solver's view of this frame
         self._solver_cache: Solver | None = None
         self._iterations = 0  # the solver's, this frame
         self._start_detections: list[Detection] = []  # what the start's solves are pulled towards
@@ -138,7 +138,7 @@ class Tracker:
                       hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None)
         t1 = time.perf_counter()
         self._solver_cache, self._iterations = None, 0
-        self._frame = solver_frame(frame, pre, self.params.solver) if self._icp else None
+        self._solver_view = solver_frame(frame, pre, self.params.solver) if self._icp else None
         if self.state is None:
             self._start_detections = [d for d in detections if d.score >= self.params.evidence.min_score]
             result, prior_fn = self._start(pre, lik), None
@@ -201,7 +201,7 @@ class Tracker:
             rendered=rendered, residual=residual, vertices=vertices, mean_pixel_error=mean_err,
             unexplained=unexplained, preprocessed=pre, timings=timings,
             solver_iterations=self._iterations,
-            solver_residual_m=self._solver().data_rms_m(best) if self._frame is not None else float("nan"),
+            solver_residual_m=float("nan") if self._solver_view is None else self._solver().data_rms_m(best),
         ))  # fmt: skip
 
     # --- parts ------------------------------------------------------------------------
@@ -380,7 +380,7 @@ class Tracker:
         `solver.trunk_iterations`, then the whole body), scored by rendering: log-likelihood plus
         `prior_fn` (NaN without `render`). `gaussian` is the solver's own prior term (the motion
         prior's, or the start's)."""
-        assert self._frame is not None, "the solver's frame is set in step()"
+        assert self._solver_view is not None, "the solver's frame is set in step()"
         solver = self._solver()
         prior = gaussian
         state, used = np.asarray(start, np.float64), 0
@@ -402,8 +402,8 @@ class Tracker:
     def _solver(self) -> Solver:
         """The solver of this body on this frame, made once per (body, frame)."""
         if self._solver_cache is None or self._solver_cache.model is not self.model:
-            assert self._frame is not None
-            self._solver_cache = Solver(self.model, self._frame, self.params.solver,
+            assert self._solver_view is not None
+            self._solver_cache = Solver(self.model, self._solver_view, self.params.solver,
                                         self.params.likelihood.scale_m)  # fmt: skip
         return self._solver_cache
 

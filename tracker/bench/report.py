@@ -25,6 +25,8 @@ DOCS_BENCHMARKS = REPO / "docs" / "benchmarks.md"  # the command line's default;
 TITLES: dict[str, str] = {
     "render": "Rendering: hypotheses per second",
     "track": "Tracking accuracy",
+    "track-icp": "Tracking accuracy with the ICP solver",
+    "compare-icp": "Model-based against combined, the ICP solver",
     "compare": "Model-based against combined",
     "compare-noise": "Model-based against combined, several noise renderings",
     "association": "Association, one frame at a time",

@@ -144,7 +144,8 @@ def run_track_bench(motion_dir: Path, out_dir: Path, params: TrackerParams, seco
         hardest = min(rows, key=lambda r: r["model_based"]["p_at_10cm"])
         plot_errors(hardest, out_dir / "compare_error.png")
     if docs is not None and rows:
-        docs.write(docs_section(rows, compare), _table(rows, report["overall"], compare))
+        section = docs_section(rows, compare, params.search.method)
+        docs.write(section, _table(rows, report["overall"], compare))
     return report
 
 
@@ -160,16 +161,19 @@ def merge_compare(out_dir: Path, parts: list[Path], docs: DocsTarget | None = No
     if rows:
         plot_errors(min(rows, key=lambda r: r["model_based"]["p_at_10cm"]), out_dir / "compare_error.png")
     if docs is not None and rows:
-        docs.write(docs_section(rows, True), _table(rows, report["overall"], True))
+        docs.write(docs_section(rows, True, params.search.method), _table(rows, report["overall"], True))
     return report
 
 
-def docs_section(rows: list[dict], compare: bool) -> str:
+def docs_section(rows: list[dict], compare: bool, method: str = "climb") -> str:
     """The benchmarks file's section for these rows: one each for the plain run, the comparison,
-    and the comparison over several noise renderings, so that one never overwrites another."""
+    and the comparison over several noise renderings, so that one never overwrites another; the
+    ICP solver's runs have their own ("track-icp", ...)."""
     if not compare:
-        return "track"
-    return "compare-noise" if any(r.get("noise", 0) for r in rows) else "compare"
+        name = "track"
+    else:
+        name = "compare-noise" if any(r.get("noise", 0) for r in rows) else "compare"
+    return name if method == "climb" else f"{name}-{method}"
 
 
 def _table(rows: list[dict], summary: dict, compare: bool) -> str:
