@@ -102,10 +102,14 @@ def _cmd_bench(args: argparse.Namespace) -> None:
 
         result = run_mesh_bench(out_dir, docs=docs)
     elif args.what == "speed":
-        from tracker.bench.speed import run_speed_bench
+        from tracker.bench.speed import CONFIGS, run_speed_bench
+
+        unknown = sorted(set(args.config or []) - set(CONFIGS))
+        if unknown:
+            raise UserError(f"--config {unknown[0]!r}: choose from {', '.join(repr(c) for c in CONFIGS)}")
 
         result = run_speed_bench(out_dir, load_params(args.params), frames=args.frames,
-                                 seconds=args.seconds,
+                                 seconds=args.seconds, configs=args.config,
                                  recordings=[Path(r) for r in args.recording] if args.recording else None,
                                  docs=docs)
     else:
@@ -146,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     options.add_argument("--recording", action="append",
                        help="speed: a recording to use (repeatable; default: the bundled ones); "
                             "association: a recording with ground truth (repeatable, required)")
+    options.add_argument("--config", action="append", metavar="NAME",
+                         help="speed: only this tracker configuration (repeatable; default: all)")
     options.add_argument("--variant", action="append", metavar="NAME=JSON",
                        help="association: evidence parameters to replay, e.g. "
                             "'passes3={\"climb_passes\": 3}' (repeatable; default: the default "

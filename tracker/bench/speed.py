@@ -46,18 +46,18 @@ CONFIGS: dict[str, dict] = {
     "ICP solver": {"search": {"method": "icp"}},
     "ICP solver, model-based only": {"search": {"method": "icp"}, "evidence": {"use": False}},
     "ICP solver, 600 points": {"search": {"method": "icp"}, "solver": {"points": 600}},
-    "ICP solver, from the prediction only": {"search": {"method": "icp"},
-                                             "solver": {"from_last_pose": False}},
+    "ICP solver, also from the last pose": {"search": {"method": "icp"}, "solver": {"from_last_pose": True}},
+    "ICP solver, one render process": {"search": {"method": "icp"}, "render_processes": 1},
     "hill climb, combined (default)": {},
-    "combined, tiles not cropped": {"likelihood": {"crop": False}},
-    "combined, unoptimised (whole body, whole image)": {"draw_moving_only": False,
-                                                        "likelihood": {"crop": False}},
-    "model-based only": {"evidence": {"use": False}},
-    "combined, 1,500-triangle mesh": {"likelihood": {"mesh_faces": 1500}},
-    "combined, 2 passes": {"search": {"max_passes": 2}},
-    "combined, half-resolution likelihood": {"likelihood": {"downsample": 2}},
-    "combined, no end moves": {"search": {"end_reach_m": 0.0}},
-    "combined, one render process": {"render_processes": 1},
+    "hill climb, tiles not cropped": {"likelihood": {"crop": False}},
+    "hill climb, unoptimised (whole body, whole image)": {"draw_moving_only": False,
+                                                          "likelihood": {"crop": False}},
+    "hill climb, model-based only": {"evidence": {"use": False}},
+    "hill climb, 1,500-triangle mesh": {"likelihood": {"mesh_faces": 1500}},
+    "hill climb, 2 passes": {"search": {"max_passes": 2}},
+    "hill climb, half-resolution likelihood": {"likelihood": {"downsample": 2}},
+    "hill climb, no end moves": {"search": {"end_reach_m": 0.0}},
+    "hill climb, one render process": {"render_processes": 1},
 }
 SIZES = ((176, 144), (320, 240), (640, 480))
 # The solver at each image size: the bundled recordings resized (nearest), intrinsics scaled.
@@ -254,9 +254,14 @@ def _merged(base: dict, change: dict) -> dict:
 
 def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
                     recordings: list[Path] | None = None, seconds: float = 4.0,
-                    docs: DocsTarget | None = None) -> dict:
+                    docs: DocsTarget | None = None, configs: list[str] | None = None) -> dict:
     """Both parts; prints tables, writes speed.json and speed.md into `out_dir` (and with `docs`
-    the same tables into the "speed" section of that benchmarks file)."""
+    the same tables into the "speed" section of that benchmarks file). `configs` names the
+    tracker configurations to run (default: all of CONFIGS)."""
+    unknown = sorted(set(configs or []) - set(CONFIGS))
+    if unknown:
+        raise ValueError(f"no tracker configuration {unknown[0]!r}; choose from {', '.join(CONFIGS)}")
+    chosen = {k: v for k, v in CONFIGS.items() if not configs or k in configs}
     repo = Path(__file__).resolve().parents[2]
     paths = recordings or sorted((repo / "recordings").glob("*.npz"))
     recs = {p.stem: _first(load_recording(p), frames) for p in paths}
@@ -273,7 +278,7 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
     calls_table = calls_markdown(costs, pattern)
     print(calls_table, end="")
     print(f"tracker configurations, first {frames} frames of each recording:")
-    rows = tracker_rates(recs, params)
+    rows = tracker_rates(recs, params, chosen)
     print("the solver at each image size:")
     sized = {f"{n} {w}x{h}": resized(r, w) for n, r in recs.items() for w, h in SIZES[1:]}
     size_rows = [*(r for r in rows if r["config"] in SIZE_CONFIGS),
