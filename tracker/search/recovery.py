@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from tracker.io.recording import Intrinsics
@@ -79,12 +80,27 @@ def limb_grids(model: BodyModel) -> list[LimbGrid]:
     return grids
 
 
-def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of P x 3 points to N segments a->b (N x 3 each) -> N x P."""
-    ab = b - a
-    ap = points[None] - a[:, None]
-    t = np.einsum("npk,nk->np", ap, ab) / np.maximum((ab * ab).sum(-1), 1e-12)[:, None]
-    return np.linalg.norm(ap - np.clip(t, 0, 1)[..., None] * ab[:, None], axis=-1)
+@numba.njit(cache=True)
+def _mean_bone_distance(points: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Per pose (N, 3 joints, 3): the mean over the P x 3 points of the distance to the nearer of
+    its two bones (joint 0 to 1, 1 to 2) -> (N,). One pass, no N x P temporaries: an arm's grid
+    has 6,120 poses."""
+    out = np.empty(len(at))
+    for n in range(len(at)):
+        total = 0.0
+        for p in range(len(points)):
+            best = np.inf
+            for bone in range(2):
+                a, b = at[n, bone], at[n, bone + 1]
+                ab0, ab1, ab2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+                q0, q1, q2 = points[p, 0] - a[0], points[p, 1] - a[1], points[p, 2] - a[2]
+                t = (q0 * ab0 + q1 * ab1 + q2 * ab2) / max(ab0 * ab0 + ab1 * ab1 + ab2 * ab2, 1e-12)
+                t = min(max(t, 0.0), 1.0)
+                d0, d1, d2 = q0 - t * ab0, q1 - t * ab1, q2 - t * ab2
+                best = min(best, np.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+            total += best
+        out[n] = total / max(len(points), 1)
+    return out
 
 
 def recovery_candidates(model: BodyModel, grids: list[LimbGrid], state: np.ndarray,
@@ -104,8 +120,7 @@ def recovery_candidates(model: BodyModel, grids: list[LimbGrid], state: np.ndarr
     for g in grids:
         w = world[g.parent]
         at = np.einsum("ab,njb->nja", w[:3, :3], g.local) + w[:3, 3]
-        near = np.minimum(_segment_distance(points, at[:, 0], at[:, 1]),
-                          _segment_distance(points, at[:, 1], at[:, 2])).mean(axis=1)  # fmt: skip
+        near = _mean_bone_distance(np.ascontiguousarray(points, np.float64), np.ascontiguousarray(at))
         ranked += [(float(near[i]), g, i, at[i, 1:].ravel()) for i in np.argsort(near)[: 4 * keep]]
     ranked.sort(key=lambda r: r[0])
     chosen: list[tuple[LimbGrid, int, np.ndarray]] = []
