@@ -193,13 +193,14 @@ def _first(rec: Recording, frames: int) -> Recording:
     )
 
 
-def resized(rec: Recording, width: int) -> Recording:
-    """The recording at another image width (nearest-neighbour, no new depth values), its
-    intrinsics scaled to match: what a camera of that resolution would give of the same scene."""
-    factor = width / rec.intrinsics.width
-    intr = rec.intrinsics.scaled(factor)
-    depth = np.stack([cv2.resize(d, (intr.width, intr.height), interpolation=cv2.INTER_NEAREST)
-                      for d in rec.depth])  # fmt: skip
+def resized(rec: Recording, width: int, height: int) -> Recording:
+    """The recording at another image size (nearest-neighbour, no new depth values), its
+    intrinsics scaled per axis to match: what a camera of that resolution would give of the
+    same scene."""
+    k = rec.intrinsics
+    sx, sy = width / k.width, height / k.height
+    intr = Intrinsics(k.fx * sx, k.fy * sy, (k.cx + 0.5) * sx - 0.5, (k.cy + 0.5) * sy - 0.5, width, height)
+    depth = np.stack([cv2.resize(d, (width, height), interpolation=cv2.INTER_NEAREST) for d in rec.depth])
     return dataclasses.replace(rec, depth=depth, intrinsics=intr, amplitude=None)
 
 
@@ -280,7 +281,7 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
     print(f"tracker configurations, first {frames} frames of each recording:")
     rows = tracker_rates(recs, params, chosen)
     print("the solver at each image size:")
-    sized = {f"{n} {w}x{h}": resized(r, w) for n, r in recs.items() for w, h in SIZES[1:]}
+    sized = {f"{n} {w}x{h}": resized(r, w, h) for n, r in recs.items() for w, h in SIZES[1:]}
     size_rows = [*(r for r in rows if r["config"] in SIZE_CONFIGS),
                  *tracker_rates(sized, params, SIZE_CONFIGS)]
     report = {"renderer": render, "scaling": scale, "call_costs": costs, "call_pattern": pattern,
