@@ -127,6 +127,27 @@ def test_session_tracks_every_frame_in_the_background(tracked: Session) -> None:
     assert all(np.array_equal(s.joints, s.result.estimate.joints) for s in items)  # smoothing 0: raw
 
 
+def test_the_debugger_tracks_with_the_solver_and_shows_its_iterations(server, tmp_path: Path) -> None:
+    walk = first_frames("walk", 4, tmp_path)
+    session = Session(walk, TrackerParams.from_dict({"search": {"method": "icp"}}))
+    debugger = Debugger(server, session, static_dir=tmp_path, fine_mesh=False, autoplay=False)
+    try:
+        assert session.wait_for(4, 120), session.error
+        items = session.store.items()
+        solved = [s.result.diagnostics for s in items[1:]]
+        assert all(d.solver_iterations > 0 and 0.0 < d.solver_residual_m < 0.05 for d in solved)
+        assert all(d.n_hypotheses < 40 for d in solved)  # a few rendered candidates, not thousands
+        debugger.step(2)
+        assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 2)
+        assert "solver" in debugger.stats_line() and "iterations" in debugger.stats_line()
+        debugger.panels.update_plots(session.store, None)
+        frames, iterations, residual = debugger.panels.solver_plot.data
+        assert list(frames) == [0, 1, 2, 3] and np.all(iterations > 0) and np.all(residual < 50.0)
+    finally:
+        debugger.close()
+        session.close()
+
+
 def test_retracking_resumes_from_the_stored_frame_with_new_parameters(tracked: Session) -> None:
     session = copied_session(tracked, start=True)
     try:
