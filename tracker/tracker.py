@@ -1,9 +1,11 @@
 """The model-based tracker: `Tracker(params).step(frame) -> FrameResult`.
 
-Per frame: preprocess, predict with the constant-velocity prior, hill-climb on
-log P(z | X) + log P(X, V | X_{t-1}, V_{t-1}), detect heads, hands and feet, bring the
-detections the pose does not explain into it (evidence propagation, a short climb, kept only if
-the objective improves), and keep what the debugger and the evaluator need in a FrameResult.
+Per frame: preprocess, predict with the constant-velocity prior, search for the pose that
+maximises log P(z | X) + log P(X, V | X_{t-1}, V_{t-1}) (the 2010 hill climb, or the ICP solver of
+tracker.search.solver whose few results the rendered likelihood judges: `search.method`), detect
+heads, hands and feet, bring the detections the pose does not explain into it (evidence
+propagation, a short climb or solve, kept only if the objective improves), and keep what the
+debugger and the evaluator need in a FrameResult.
 The first frame with a person (and any frame after the fit has been lost for a while) goes
 through the automatic start instead of the prediction.
 """
@@ -43,13 +45,6 @@ _TRUNK_FREE = np.array([dof.part in TRUNK_PARTS for dof in DOFS])  # the root's 
 def _gaussian(prior_fn: Objective | None) -> Gaussian | None:
     """The quadratic form of an objective that is the motion prior; None for any other."""
     return prior_fn.gaussian if isinstance(prior_fn, MotionPrior) else None
-
-
-def _judged(a: SearchResult, b: SearchResult) -> SearchResult:
-    """The better scored of two searches, with both searches' poses and hypotheses counted."""
-    won = a if a.score >= b.score else b
-    return SearchResult(won.state, won.score, [*a.pass_scores, won.score], a.hypotheses + b.hypotheses,
-                        a.tried_states + b.tried_states, a.tried_scores + b.tried_scores)  # fmt: skip
 
 
 def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
@@ -522,15 +517,6 @@ class Tracker:
         steps = search_steps(BODY_CHAIN, limb)
         one, two = self._local(1, end_moves=end_moves), self._local(2, end_moves=end_moves)
         climbed = [self._climb(lik, c, one, prior_fn, steps=steps) for c in cands]
-        if self._icp:
-            # The poses as they are join the judge: a limb hidden behind the body gives the solver
-            # nothing to pull on and it drifts to the silhouette's edge, where the rendering, which
-            # charges nothing for what is hidden, prefers the pose it started from.
-            scores = lik.log_likelihood(self.model.skin_matrices(cands))
-            if prior_fn is not None:
-                scores = scores + prior_fn(cands)
-            climbed += [SearchResult(c, float(v), [float(v)], 1, [c[None]], [np.array([v])])
-                        for c, v in zip(cands, scores, strict=True)]  # fmt: skip
         top = max(climbed, key=lambda r: r.score)
         spent = best.hypotheses + sum(r.hypotheses for r in climbed)
         if top.score <= best.score:
@@ -544,11 +530,12 @@ class Tracker:
 
     def _solve_limb_poses(self, lik: DepthLikelihood, best: SearchResult, limb: list[int],
                           cands: np.ndarray, prior_fn: Objective | None) -> SearchResult:
-        """The solver's `_climb_limb_poses`: the limb solved from each candidate, the one the
-        solver's own objective likes best kept if it beats the current pose by that objective,
-        then rendered. (Judged by rendering instead, the start kept an arm down where it was raised
-        on four of eleven benchmark recordings: the rendering prefers a limb hidden behind the body
-        to one a little off, the solver's points do not; mean start error 72 mm against 55 mm.)"""
+        """The solver's `_climb_limb_poses`: the limb solved from each candidate; the one the
+        solver's own objective likes best, solved again and rendered, is kept if it renders better
+        than `best`. (With the solved candidates ranked by rendering instead, the start kept raised
+        arms down: the rendering prefers a limb hidden behind the body to one a little off, the
+        solver's points do not; the start's mean error over the eleven benchmark clips 72 mm
+        against 55 mm.)"""
         gaussian = _gaussian(prior_fn)
         n = self.params.solver.proposal_iterations
         solved = [self._solve(lik, c, prior_fn, limb, n, gaussian=gaussian, render=False) for c in cands]
