@@ -325,9 +325,10 @@ class Tracker:
         if self._icp:
             dofs = None if steps is None else sorted({m.dof for step in steps for m in step})
             sp = self.params.solver
-            n = sp.iterations * (1 if search is self.params.search else search.max_passes)
             if dofs is not None:
                 n = sp.proposal_iterations * search.max_passes
+            else:
+                n = sp.iterations * (1 if search is self.params.search else search.max_passes)
             gaussian, targets = _gaussian(prior_fn), ()
             if gaussian is None and dofs is None:  # the start's and the body fit's: stay near upright
                 gaussian = start_prior(start)
@@ -377,14 +378,13 @@ class Tracker:
         prior's, or the start's)."""
         assert self._solver_view is not None, "the solver's frame is set in step()"
         solver = self._solver()
-        prior = gaussian
         state, used = np.asarray(start, np.float64), 0
         if dofs is None and self.params.solver.trunk_iterations:
-            trunk = solver.solve(state, prior, iterations=self.params.solver.trunk_iterations,
+            trunk = solver.solve(state, gaussian, iterations=self.params.solver.trunk_iterations,
                                  free=_TRUNK_FREE, targets=targets)  # fmt: skip
             state, used = trunk.state, trunk.iterations
         free = None if dofs is None else np.isin(np.arange(N_DOF), dofs)
-        solved = solver.solve(state, prior, iterations=iterations, free=free, targets=targets)
+        solved = solver.solve(state, gaussian, iterations=iterations, free=free, targets=targets)
         self._iterations += used + solved.iterations
         if not render:
             return SearchResult(solved.state, float("nan"), [], 0, [], [], solved.cost)

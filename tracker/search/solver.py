@@ -142,8 +142,15 @@ class Solver:
         return self._rows(state, prior, targets).cost
 
     def data_rms_m(self, state: np.ndarray) -> float:
-        """Root mean square distance of the subject points from the body at `state` (metres)."""
-        return self._rows(state, None, ()).data_rms_m
+        """Root mean square distance of the subject points from the body at `state` (metres): the
+        data kernel alone, without the other terms or the normal equations."""
+        r_d, j_d = self._buffers[0], self._buffers[1]
+        if not len(r_d):
+            return float("nan")
+        chain, t = PosedChain(self.tables, state), self.tables
+        data_rows(self.frame.points, self.cap_part, self.cap_ends, self.cap_radii, chain.rot, chain.pos,
+                  t.origins, chain.axes, chain.pivots, t.moves, r_d, j_d)  # fmt: skip
+        return float(np.sqrt(np.mean(r_d**2)))
 
     def residuals(self, state: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Each kernel term's owing residuals and Jacobian rows at `state` (copies), for tests and
@@ -189,9 +196,7 @@ class Solver:
         f, t, p = self.frame, self.tables, self.params
         k = f.intrinsics
         geo = (chain.rot, chain.pos, t.origins, chain.axes, chain.pivots, t.moves)
-        r_d, j_d, r_f, j_f, rows_f, r_c, j_c = self._buffers
-        for buffer in (r_d, j_d, r_f, j_f, r_c, j_c):
-            buffer.fill(0.0)
+        r_d, j_d, r_f, j_f, rows_f, r_c, j_c = self._buffers  # the kernels zero what they write
         if len(r_d):
             data_rows(f.points, self.cap_part, self.cap_ends, self.cap_radii, *geo, r_d, j_d)
         written = 0

@@ -1,9 +1,11 @@
 """The solver's objective terms as numba kernels: residual rows and their Jacobian rows.
 
 Each kernel fills one residual r_i and one row dr_i/dtheta (45 freedoms) per measurement, from a
-pose posed once by tracker.model.kinematics.pose_chain; a row whose measurement owes nothing is
-left at zero. The solver weighs and sums them (tracker.search.solver). Kept apart so that each
-term's Jacobian can be held to finite differences on its own.
+pose posed once by tracker.model.kinematics.pose_chain, and zeroes the row first, so the buffers
+are reused between evaluations without clearing; a row whose measurement owes nothing is zero
+(free space lists the rows it wrote instead). The solver weighs and sums them
+(tracker.search.solver). Kept apart so that each term's Jacobian can be held to finite
+differences on its own.
 
 - `data_rows`: a subject point to the surface of its nearest capsule (signed distance; the
   capsule's taper counted exactly). (Keeping to capsules whose near side faces the camera was
@@ -51,6 +53,8 @@ def data_rows(points, cap_part, cap_ends, cap_radii, rot, pos, origins, axes, pi
     nearest = np.full(len(points), -1, dtype=np.int64)
     n_dof = j_out.shape[1]
     for i in range(len(points)):
+        r_out[i] = 0.0
+        j_out[i, :] = 0.0
         p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
         best, best_c, best_s = np.inf, -1, 0.0
         for c in range(n_caps):
@@ -129,6 +133,7 @@ def free_space_rows(samples, normals, sample_part, rot, pos, origins, axes, pivo
             if x2 >= front:
                 continue
             row = 2 * k
+            j_out[row, :] = 0.0
             r_out[row] = x2 - front
             for d in range(n_dof):
                 if moves[part, d]:
@@ -146,6 +151,8 @@ def free_space_rows(samples, normals, sample_part, rot, pos, origins, axes, pivo
         # Owed: the offset less the tolerance, r = o (1 - t / |o|); dr = do - t / |o| (do - u (u . do)).
         u0, u1 = o0 / gap, o1 / gap
         shrink = tolerance / gap
+        j_out[2 * k, :] = 0.0
+        j_out[2 * k + 1, :] = 0.0
         r_out[2 * k] = o0 * (1.0 - shrink)
         r_out[2 * k + 1] = o1 * (1.0 - shrink)
         for d in range(n_dof):
@@ -191,6 +198,8 @@ def collision_rows(pairs, share, cap_part, cap_ends, cap_radii, rot, pos, origin
     r_out (P,) (0 and a zero row where they do not), its row in j_out (P, D)."""
     n_dof = j_out.shape[1]
     for k in range(len(pairs)):
+        r_out[k] = 0.0
+        j_out[k, :] = 0.0
         c1, c2 = pairs[k, 0], pairs[k, 1]
         k1, k2 = cap_part[c1], cap_part[c2]
         p1 = posed_point(cap_ends[c1, 0], k1, rot, pos, origins)
