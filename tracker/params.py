@@ -142,6 +142,8 @@ class SolverParams:
     start_limb_poses: int = param(12, 0, 32, "poses", "canonical poses per limb solved from at a start, "
                                   "the best by rendering")
     start_target_m: float = param(0.01, 0.002, 0.2, "m", "std of a detection pulling its part at the start")
+    fit_scale_steps: int = param(3, 1, 10, "", "5% steps of overall size the start's body fit may take "
+                                 "each way, judged by the solver's objective")
     proposal_iterations: int = param(4, 0, 20, "", "iterations on a limb for each detection or "
                                      "recovery candidate")
 

@@ -55,6 +55,21 @@ def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
     return float(bad.sum() / max(int(present.sum()), 1))
 
 
+# The body fit's trials: overall size, then arm and leg lengths, a step either way.
+_FIT_TRIALS: tuple[tuple[str, float], ...] = (
+    ("scale", 0.95), ("scale", 1.05), ("arms", 0.92), ("arms", 1.08), ("legs", 0.94), ("legs", 1.06),
+)
+
+
+def _fit_shape(shape: BodyShape, kind: str, factor: float) -> BodyShape:
+    """One body-fit trial's shape: `shape` scaled overall, or its arms or legs."""
+    if kind == "scale":
+        return shape.scaled(factor)
+    if kind == "arms":
+        return shape.with_limbs(arm_factor=factor)
+    return shape.with_limbs(leg_factor=factor)
+
+
 class Tracker:
     """Tracks one person through a sequence of frames; holds the pose, velocity and body."""
 
@@ -550,26 +565,39 @@ class Tracker:
     def _fit_body(self, lik: DepthLikelihood, best: SearchResult) -> SearchResult:
         """Try nearby overall scales, then arm and leg lengths; keep whatever fits best. Only one
         step each way: a pose still wrong at the start favours a smaller body, which would
-        otherwise shrink without end."""
-        base = self.model.shape
-        trials: list[tuple[str, float]] = [("scale", f) for f in (0.95, 1.05)]
-        trials += [("arms", f) for f in (0.92, 1.08)] + [("legs", f) for f in (0.94, 1.06)]
-        for kind, factor in trials:
-            if kind == "scale":
-                shape = base.scaled(factor)
-            elif kind == "arms":
-                shape = base.with_limbs(arm_factor=factor)
-            else:
-                shape = base.with_limbs(leg_factor=factor)
-            previous_model = self.model
-            self._set_shape(shape, lik)
-            r = self._climb(lik, best.state, self._local(2, 0.5, self.params.search.limb_poses,
-                                                          end_moves=False))
-            if r.score > best.score:
-                best, base = r, shape
-            else:
-                self.model = previous_model
-                lik.set_mesh(self.model.tracking_mesh)
+        otherwise shrink without end.
+
+        The solver's fit is judged by its own objective, each trial against the body it would
+        replace solved from the same pose for as long, and the overall size steps on while it
+        helps (`solver.fit_scale_steps`): judged by rendering, every re-solved trial lost to
+        the start's best pose, which many candidates had competed for, and the body stayed the
+        size the measured height gave (10% short on the benchmark's subject, ankles 13 cm off).
+        Arms and legs take one step each way: from a start with an arm wrong, more steps made
+        it 17% long."""
+        fit = self._local(2, 0.5, self.params.search.limb_poses, end_moves=False)
+        if not self._icp:
+            for kind, factor in _FIT_TRIALS:
+                previous_model = self.model
+                self._set_shape(_fit_shape(self.model.shape, kind, factor), lik)
+                r = self._climb(lik, best.state, fit)
+                if r.score > best.score:
+                    best = r
+                else:
+                    self.model = previous_model
+                    lik.set_mesh(self.model.tracking_mesh)
+            return best
+        for kind, factor in _FIT_TRIALS:
+            steps = self.params.solver.fit_scale_steps if kind == "scale" else 1
+            for _ in range(steps):  # on while it helps
+                previous_model = self.model
+                ref = self._climb(lik, best.state, fit)
+                self._set_shape(_fit_shape(self.model.shape, kind, factor), lik)
+                r = self._climb(lik, best.state, fit)
+                if r.cost >= ref.cost:
+                    self.model = previous_model
+                    lik.set_mesh(self.model.tracking_mesh)
+                    break
+                best = r
         return best
 
     def _set_shape(self, shape: BodyShape, lik: DepthLikelihood) -> None:

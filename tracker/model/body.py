@@ -53,7 +53,8 @@ class BodyModel:
 
     @cached_property
     def proxy(self) -> BodyProxy:
-        """The tracking mesh as one capsule per part, for point-to-body distances."""
+        """The tracking mesh as one capsule per part: the solver's free-space samples and
+        interpenetration."""
         return fit_proxy(self.tracking_mesh, self.n_parts)
 
     @cached_property

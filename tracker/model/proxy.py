@@ -1,8 +1,9 @@
 """The solver's proxy of the body: one round tapered capsule per part, fitted to the tracking mesh.
 
-A gradient-based solver needs the distance from a measured point to the body, and its derivative,
-thousands of times per iteration; the triangle mesh the renderer draws is too slow for that. Each
-part's capsule is fitted to the mesh vertices that part carries most (its axis the vertices'
+The solver's free-space term checks samples of the body's surface against the image, and its
+interpenetration term keeps limbs apart; capsules give both cheaply, with exact derivatives. (Its
+data term measures points against the tracking mesh itself: one capsule per part left the
+objective's minimum 17 mm per joint from the true pose.) Each part's capsule is fitted to the mesh vertices that part carries most (its axis the vertices'
 principal direction, its two radii a straight-line fit of their distance from the axis), so the
 solver and the rendered likelihood see one body. Built once per body shape (`BodyModel.proxy`).
 

@@ -2,7 +2,8 @@
 
 After Ganapathi, Plagemann, Koller and Thrun (ECCV 2012): the pose that minimises, in nats,
 
-- data: each subject point's robust (Huber) distance to the body's capsule surface, weighted as the
+- data: each subject point's robust (Huber) distance to the body's surface (the tracking mesh, by
+  its nearest vertex, along that vertex's normal), weighted as the
   pixels it stands for over `likelihood.scale_m` (so a point a little off costs what the rendered
   likelihood charges for those pixels);
 - free space: the body's camera-facing surface samples where the sensor saw through (tracker.search.terms),
@@ -31,7 +32,16 @@ from tracker.model.skeleton import LOWER, N_DOF, PARTS, UPPER
 from tracker.observe.preprocess import Preprocessed
 from tracker.params import SolverParams
 from tracker.search.prior import Gaussian, wrap_yaw
-from tracker.search.terms import accumulate, collision_rows, data_rows, free_space_rows, symmetrise
+from tracker.search.terms import (
+    accumulate,
+    collision_rows,
+    data_rows,
+    free_space_rows,
+    skin_posed,
+    symmetrise,
+)
+
+_GRID_CELL_M = 0.05  # the nearest-vertex search's grid (the tracking mesh's edges are ~4.5 cm)
 
 # Capsule pairs that must not overlap: a forearm or hand in the trunk, one leg in the other.
 _TRUNK = ("pelvis", "abdomen", "chest")
@@ -128,6 +138,11 @@ class Solver:
         self.cap_part = proxy.parts.astype(np.int64)
         self.cap_ends = np.ascontiguousarray(proxy.ends, np.float64)
         self.cap_radii = np.ascontiguousarray(proxy.radii, np.float64)
+        mesh = model.tracking_mesh
+        self.rest = np.ascontiguousarray(mesh.rest_vertices, np.float64)
+        self.bones = np.ascontiguousarray(mesh.bone_indices, np.int64)
+        self.weights = np.ascontiguousarray(mesh.bone_weights, np.float64)
+        self.faces = np.ascontiguousarray(mesh.faces, np.int64)
         self.sample_part, self.samples, self.normals = model.surface_samples(params.sample_spacing_m)
         index = {int(p): c for c, p in enumerate(self.cap_part)}
         self.pairs = np.array([(index[PARTS[a]], index[PARTS[b]]) for a, b in COLLISION_PARTS
@@ -135,6 +150,7 @@ class Solver:
         n, s, c = len(frame.points), len(self.samples), len(self.pairs)
         self._buffers = (np.zeros(n), np.zeros((n, N_DOF)), np.zeros(2 * s), np.zeros((2 * s, N_DOF)),
                          np.zeros(2 * s, np.int64), np.zeros(c), np.zeros((c, N_DOF)))  # fmt: skip
+        self._posed = (np.zeros_like(self.rest), np.zeros_like(self.rest))  # vertices, normals
 
     def evaluate(self, state: np.ndarray, prior: Gaussian | None = None,
                  targets: tuple[PointTarget, ...] = ()) -> float:
@@ -148,9 +164,14 @@ class Solver:
         if not len(r_d):
             return float("nan")
         chain, t = PosedChain(self.tables, state), self.tables
-        data_rows(self.frame.points, self.cap_part, self.cap_ends, self.cap_radii, chain.rot, chain.pos,
-                  t.origins, chain.axes, chain.pivots, t.moves, r_d, j_d)  # fmt: skip
+        self._data_rows((chain.rot, chain.pos, t.origins, chain.axes, chain.pivots, t.moves), r_d, j_d)
         return float(np.sqrt(np.mean(r_d**2)))
+
+    def nearest_vertices(self, state: np.ndarray) -> np.ndarray:
+        """(N,) the tracking-mesh vertex each subject point is matched to at `state`."""
+        chain, t = PosedChain(self.tables, state), self.tables
+        r_d, j_d = self._buffers[0], self._buffers[1]
+        return self._data_rows((chain.rot, chain.pos, t.origins, chain.axes, chain.pivots, t.moves), r_d, j_d)
 
     def residuals(self, state: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Each kernel term's owing residuals and Jacobian rows at `state` (copies), for tests and
@@ -198,7 +219,7 @@ class Solver:
         geo = (chain.rot, chain.pos, t.origins, chain.axes, chain.pivots, t.moves)
         r_d, j_d, r_f, j_f, rows_f, r_c, j_c = self._buffers  # the kernels zero what they write
         if len(r_d):
-            data_rows(f.points, self.cap_part, self.cap_ends, self.cap_radii, *geo, r_d, j_d)
+            self._data_rows(geo, r_d, j_d)
         written = 0
         if p.free_space > 0 and f.subject.any():
             written = free_space_rows(self.samples, self.normals, self.sample_part, *geo, f.depth,
@@ -217,6 +238,14 @@ class Solver:
             "free_space": (r_f[owing], j_f[owing], np.full(written, free_weight)),
             "collision": (r_c, j_c, np.full(len(r_c), 0.5 / p.collision_m**2)),  # 0.5 r^2 / sigma^2
         }
+
+    def _data_rows(self, geo: tuple, r_out: np.ndarray, j_out: np.ndarray) -> np.ndarray:
+        """The data term's rows: the mesh posed, then each point against its nearest vertex
+        (returned, (N,))."""
+        verts, normals = self._posed
+        skin_posed(self.rest, self.bones, self.weights, self.faces, *geo[:3], verts, normals)
+        return data_rows(self.frame.points, self.rest, self.bones, self.weights, verts, normals, *geo,
+                  _GRID_CELL_M, r_out, j_out)  # fmt: skip
 
     def _rows(self, state: np.ndarray, prior: Gaussian | None, targets: tuple[PointTarget, ...]) -> _Rows:
         chain = PosedChain(self.tables, state)

@@ -7,9 +7,11 @@ are reused between evaluations without clearing; a row whose measurement owes no
 (tracker.search.solver). Kept apart so that each term's Jacobian can be held to finite
 differences on its own.
 
-- `data_rows`: a subject point to the surface of its nearest capsule (signed distance; the
-  capsule's taper counted exactly). (Keeping to capsules whose near side faces the camera was
-  tried: on the bundled walk P@10cm fell from 0.985 to 0.912.)
+- `skin_posed` and `data_rows`: the tracking mesh the renderer draws, posed by the same blend of
+  parts, and each subject point's distance along the normal of its nearest vertex (a grid search).
+  (Against one capsule per part instead, the objective's minimum lay 17 mm per joint from the true
+  pose on a noise-free frame of the true body, 3.6 mm against the mesh; keeping to capsules whose
+  near side faces the camera was also tried: on the bundled walk P@10cm fell from 0.985 to 0.912.)
 - `free_space_rows`: a camera-facing sample of the body's surface that the sensor saw through:
   landing where nothing of the subject is, further than a tolerance from it, it is pulled sideways
   to the nearest subject pixel (two rows: its offset from that pixel's ray at its own depth, less
@@ -38,65 +40,129 @@ def _velocity_dot(n0, n1, n2, x0, x1, x2, d, axes, pivots):
     return n0 * (a1 * r2 - a2 * r1) + n1 * (a2 * r0 - a0 * r2) + n2 * (a0 * r1 - a1 * r0)
 
 
-@numba.njit(cache=True, fastmath=True)
-def data_rows(points, cap_part, cap_ends, cap_radii, rot, pos, origins, axes, pivots, moves, r_out, j_out):
-    """Per point (N, 3): signed distance to its nearest capsule's surface in r_out (N,), its row in
-    j_out (N, D); returns the capsule each point went to (N,), -1 for none."""
-    n_caps = len(cap_part)
-    a_w = np.empty((n_caps, 3))
-    ab_w = np.empty((n_caps, 3))
-    inv_len2 = np.empty(n_caps)
-    for c in range(n_caps):
-        a_w[c] = posed_point(cap_ends[c, 0], cap_part[c], rot, pos, origins)
-        ab_w[c] = posed_point(cap_ends[c, 1], cap_part[c], rot, pos, origins) - a_w[c]
-        inv_len2[c] = 1.0 / max(ab_w[c] @ ab_w[c], 1e-12)
-    nearest = np.full(len(points), -1, dtype=np.int64)
-    n_dof = j_out.shape[1]
-    for i in range(len(points)):
-        r_out[i] = 0.0
-        j_out[i, :] = 0.0
-        p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
-        best, best_c, best_s = np.inf, -1, 0.0
-        for c in range(n_caps):
-            q0, q1, q2 = p0 - a_w[c, 0], p1 - a_w[c, 1], p2 - a_w[c, 2]
-            s = (q0 * ab_w[c, 0] + q1 * ab_w[c, 1] + q2 * ab_w[c, 2]) * inv_len2[c]
-            s = min(max(s, 0.0), 1.0)
-            g0, g1, g2 = q0 - s * ab_w[c, 0], q1 - s * ab_w[c, 1], q2 - s * ab_w[c, 2]
-            radius = cap_radii[c, 0] + s * (cap_radii[c, 1] - cap_radii[c, 0])
-            sd = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2) - radius
-            if sd < best:
-                best, best_c, best_s = sd, c, s
-        c, s = best_c, best_s
-        a0, a1, a2 = a_w[c, 0], a_w[c, 1], a_w[c, 2]
-        e0, e1, e2 = ab_w[c, 0], ab_w[c, 1], ab_w[c, 2]
-        g0, g1, g2 = p0 - a0 - s * e0, p1 - a1 - s * e1, p2 - a2 - s * e2
-        gap = np.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-        if gap < 1e-9:
-            continue
-        n0, n1, n2 = g0 / gap, g1 / gap, g2 / gap
-        nearest[i] = c
-        r_out[i] = best
-        taper = cap_radii[c, 1] - cap_radii[c, 0]
-        interior = 0.0 < s < 1.0
-        part = cap_part[c]
-        b0, b1, b2 = a0 + e0, a1 + e1, a2 + e2
-        for d in range(n_dof):
-            if not moves[part, d]:
+@numba.njit(cache=True)
+def skin_posed(rest, bones, weights, faces, rot, pos, origins, verts_out, normals_out):
+    """The tracking mesh posed by linear-blend skinning (V, 3) in verts_out, with its area-weighted
+    unit vertex normals in normals_out: the surface the renderer draws, for the data term."""
+    for i in range(len(rest)):
+        x0 = x1 = x2 = 0.0
+        for s in range(bones.shape[1]):
+            w = weights[i, s]
+            if w == 0.0:
                 continue
-            # n . v(centre), v linear along the axis: (1 - s) n . v(a) + s n . v(b)
-            nva = _velocity_dot(n0, n1, n2, a0, a1, a2, d, axes, pivots)
-            nvb = _velocity_dot(n0, n1, n2, b0, b1, b2, d, axes, pivots)
-            row = -((1.0 - s) * nva + s * nvb)
-            if interior and taper != 0.0:
-                # ds = (-(v(a) . ab) + (p - a) . dab) / L^2 - 2 s (ab . dab) / L^2, dab = v(b) - v(a)
-                eva = _velocity_dot(e0, e1, e2, a0, a1, a2, d, axes, pivots)
-                evb = _velocity_dot(e0, e1, e2, b0, b1, b2, d, axes, pivots)
-                q0, q1, q2 = p0 - a0, p1 - a1, p2 - a2
-                qva = _velocity_dot(q0, q1, q2, a0, a1, a2, d, axes, pivots)
-                qvb = _velocity_dot(q0, q1, q2, b0, b1, b2, d, axes, pivots)
-                ds = (-eva + (qvb - qva) - 2.0 * s * (evb - eva)) * inv_len2[c]
-                row -= taper * ds
-            j_out[i, d] = row
+            b = bones[i, s]
+            m, t, o = rot[b], pos[b], origins[b]
+            l0, l1, l2 = rest[i, 0] - o[0], rest[i, 1] - o[1], rest[i, 2] - o[2]
+            x0 += w * (m[0, 0] * l0 + m[0, 1] * l1 + m[0, 2] * l2 + t[0])
+            x1 += w * (m[1, 0] * l0 + m[1, 1] * l1 + m[1, 2] * l2 + t[1])
+            x2 += w * (m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2])
+        verts_out[i, 0], verts_out[i, 1], verts_out[i, 2] = x0, x1, x2
+    normals_out[:] = 0.0
+    for f in range(len(faces)):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        va, vb, vc = verts_out[a], verts_out[b], verts_out[c]
+        u0, u1, u2 = vb[0] - va[0], vb[1] - va[1], vb[2] - va[2]
+        v0, v1, v2 = vc[0] - va[0], vc[1] - va[1], vc[2] - va[2]
+        n0, n1, n2 = u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0
+        for k in (a, b, c):
+            normals_out[k, 0] += n0
+            normals_out[k, 1] += n1
+            normals_out[k, 2] += n2
+    for i in range(len(rest)):
+        n = np.sqrt(normals_out[i, 0] ** 2 + normals_out[i, 1] ** 2 + normals_out[i, 2] ** 2)
+        if n > 1e-12:
+            normals_out[i, 0] /= n
+            normals_out[i, 1] /= n
+            normals_out[i, 2] /= n
+
+
+@numba.njit(cache=True)
+def _nearest_vertices(points, verts, cell_m):
+    """Each point's nearest vertex (N,), by a uniform grid of `cell_m` cells over the vertices,
+    searched ring by ring until no nearer vertex can be left."""
+    lo = np.empty(3)
+    dims = np.empty(3, np.int64)
+    for k in range(3):
+        lo[k] = verts[:, k].min()
+        dims[k] = int((verts[:, k].max() - lo[k]) / cell_m) + 1
+    n_cells = dims[0] * dims[1] * dims[2]
+    cell_of = np.empty(len(verts), np.int64)
+    counts = np.zeros(n_cells + 1, np.int64)
+    for i in range(len(verts)):
+        cx = int((verts[i, 0] - lo[0]) / cell_m)
+        cy = int((verts[i, 1] - lo[1]) / cell_m)
+        cz = int((verts[i, 2] - lo[2]) / cell_m)
+        cell_of[i] = (cx * dims[1] + cy) * dims[2] + cz
+        counts[cell_of[i] + 1] += 1
+    starts = np.cumsum(counts)
+    fill = starts[:-1].copy()
+    order = np.empty(len(verts), np.int64)
+    for i in range(len(verts)):
+        order[fill[cell_of[i]]] = i
+        fill[cell_of[i]] += 1
+    nearest = np.empty(len(points), np.int64)
+    for p in range(len(points)):
+        c = np.empty(3, np.int64)
+        for k in range(3):
+            c[k] = int(np.floor((points[p, k] - lo[k]) / cell_m))
+        best, best_i = np.inf, -1
+        ring = 0
+        while True:
+            for cx in range(max(c[0] - ring, 0), min(c[0] + ring, dims[0] - 1) + 1):
+                for cy in range(max(c[1] - ring, 0), min(c[1] + ring, dims[1] - 1) + 1):
+                    for cz in range(max(c[2] - ring, 0), min(c[2] + ring, dims[2] - 1) + 1):
+                        if max(abs(cx - c[0]), abs(cy - c[1]), abs(cz - c[2])) != ring:
+                            continue
+                        cell = (cx * dims[1] + cy) * dims[2] + cz
+                        for q in range(starts[cell], starts[cell + 1]):
+                            i = order[q]
+                            d = ((points[p, 0] - verts[i, 0]) ** 2 + (points[p, 1] - verts[i, 1]) ** 2
+                                 + (points[p, 2] - verts[i, 2]) ** 2)  # fmt: skip
+                            if d < best:
+                                best, best_i = d, i
+            covered = True
+            for k in range(3):
+                if c[k] - ring > 0 or c[k] + ring < dims[k] - 1:
+                    covered = False
+            if covered or (best_i >= 0 and np.sqrt(best) <= ring * cell_m):
+                break
+            ring += 1
+        nearest[p] = best_i
+    return nearest
+
+
+@numba.njit(cache=True, fastmath=True)
+def data_rows(points, rest, bones, weights, verts, normals, rot, pos, origins, axes, pivots, moves,
+              cell_m, r_out, j_out):  # fmt: skip
+    """Per point (N, 3): its distance along the normal of its nearest vertex of the posed mesh
+    (`skin_posed`) in r_out (N,), the row in j_out (N, D): the vertex's motion blended as its
+    position is, its normal turned with the same blend of parts (exact where the vertex and its
+    neighbours ride one part; near a joint, where blending also bends the surface, close).
+    Returns each point's vertex (N,)."""
+    nearest = _nearest_vertices(points, verts, cell_m)
+    n_dof = j_out.shape[1]
+    for p in range(len(points)):
+        j_out[p, :] = 0.0
+        i = nearest[p]
+        n0, n1, n2 = normals[i, 0], normals[i, 1], normals[i, 2]
+        q0, q1, q2 = points[p, 0] - verts[i, 0], points[p, 1] - verts[i, 1], points[p, 2] - verts[i, 2]
+        r_out[p] = n0 * q0 + n1 * q1 + n2 * q2
+        c0, c1, c2 = n1 * q2 - n2 * q1, n2 * q0 - n0 * q2, n0 * q1 - n1 * q0  # n x (p - v)
+        for s in range(bones.shape[1]):
+            w = weights[i, s]
+            if w == 0.0:
+                continue
+            b = bones[i, s]
+            m, t, o = rot[b], pos[b], origins[b]
+            l0, l1, l2 = rest[i, 0] - o[0], rest[i, 1] - o[1], rest[i, 2] - o[2]
+            x0 = m[0, 0] * l0 + m[0, 1] * l1 + m[0, 2] * l2 + t[0]
+            x1 = m[1, 0] * l0 + m[1, 1] * l1 + m[1, 2] * l2 + t[1]
+            x2 = m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2]
+            for d in range(n_dof):
+                if moves[b, d]:
+                    j_out[p, d] -= w * _velocity_dot(n0, n1, n2, x0, x1, x2, d, axes, pivots)
+                    if d >= 3:  # the normal turns with the part: (a x n) . (p - v)
+                        j_out[p, d] += w * (axes[d, 0] * c0 + axes[d, 1] * c1 + axes[d, 2] * c2)
     return nearest
 
 
