@@ -3,9 +3,10 @@
 The solver's free-space term checks samples of the body's surface against the image, and its
 interpenetration term keeps limbs apart; capsules give both cheaply, with exact derivatives. (Its
 data term measures points against the tracking mesh itself: one capsule per part left the
-objective's minimum 17 mm per joint from the true pose.) Each part's capsule is fitted to the mesh vertices that part carries most (its axis the vertices'
-principal direction, its two radii a straight-line fit of their distance from the axis), so the
-solver and the rendered likelihood see one body. Built once per body shape (`BodyModel.proxy`).
+objective's minimum 17 mm per joint from the true pose.) Each part's capsule is fitted to the
+mesh vertices that part carries most (its axis the vertices' principal direction, its two radii a
+straight-line fit of their distance from the axis), so the solver and the rendered likelihood see
+one body. Built once per body shape (`BodyModel.proxy`).
 
 A capsule here is the segment a-b with the radius running linearly from ra at a to rb at b; the
 distance of a point to it is taken at the nearest point of the segment, less the radius there
