@@ -224,9 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=_cmd_evaluate)
 
     conv = sub.add_parser("convert", help="convert a camera dataset into a recording .npz")
-    conv.add_argument("source", help="a folder of 16-bit depth PNGs, a *.cal.bin or a seq_*.bin file")
+    conv.add_argument("source", help="a folder of 16-bit depth PNGs, a *.cal.bin, a seq_*.bin or a "
+                      "UTD-MHAD *_depth.mat file (its *_skeleton.mat found beside it)")
     conv.add_argument("--out", required=True, help="recording file to write")
-    conv.add_argument("--format", choices=("png", "stanford-tof", "stanford-eval"),
+    conv.add_argument("--format", choices=("png", "stanford-tof", "stanford-eval", "utd-mhad"),
                       help="the source's format (default: from its name)")
     conv.add_argument("--intrinsics", help="PNG: fx,fy,cx,cy in pixels, or a JSON file with them")
     conv.add_argument("--depth-scale", type=float,

@@ -1,8 +1,9 @@
 """Converting camera datasets into the contract's recording file (`python -m tracker convert`).
 
-Each reader lives in its own module: `png` (folders of 16-bit depth PNGs) and
-`stanford` (the Stanford time-of-flight `*.cal.bin` files of CVPR 2010 and the EVAL
-`seq_*.bin` files of ECCV 2012). This module picks one from the source's name.
+Each reader lives in its own module: `png` (folders of 16-bit depth PNGs), `stanford` (the
+Stanford time-of-flight `*.cal.bin` files of CVPR 2010 and the EVAL `seq_*.bin` files of ECCV
+2012) and `utd_mhad` (UTD-MHAD's Kinect v1 `*_depth.mat` files). This module picks one from the
+source's name.
 """
 
 from __future__ import annotations
@@ -11,20 +12,23 @@ from pathlib import Path
 
 from tracker.io.formats import FormatError
 
-FORMATS = ("png", "stanford-tof", "stanford-eval")
+FORMATS = ("png", "stanford-tof", "stanford-eval", "utd-mhad")
 
 
 def detect_format(src: str | Path) -> str:
-    """The reader for `src`: a folder is PNGs, `*.cal.bin` Stanford ToF, other `.bin` EVAL."""
+    """The reader for `src`: a folder is PNGs, `*.cal.bin` Stanford ToF, other `.bin` EVAL,
+    `.mat` UTD-MHAD."""
     src = Path(src)
     if src.is_dir():
         return "png"
     if not src.exists():
-        raise FormatError(f"{src} does not exist; pass a PNG folder, a .cal.bin or a seq_*.bin file.")
+        raise FormatError(f"{src} does not exist; pass a PNG folder, a .cal.bin, a seq_*.bin or a .mat file.")
     if src.name.endswith(".cal.bin"):
         return "stanford-tof"
     if src.suffix == ".bin":
         return "stanford-eval"
+    if src.suffix == ".mat":
+        return "utd-mhad"
     raise FormatError(
         f"cannot tell the format of {src} from its name; pass --format {' or '.join(FORMATS)}."
     )
@@ -53,6 +57,10 @@ def convert(
         raise FormatError(
             f"--intrinsics and --depth-scale apply to PNG folders; a {fmt} file carries its own geometry."
         )
+    if fmt == "utd-mhad":
+        from tracker.io.formats.utd_mhad import convert_utd_mhad
+
+        return convert_utd_mhad(src, out, fps)
     from tracker.io.formats.stanford import convert_eval, convert_tof
 
     if fmt == "stanford-tof":

@@ -1,0 +1,92 @@
+"""UTD-MHAD's Kinect v1 files as recordings: mirroring, the skeleton's camera and vocabulary,
+finding the skeleton, and files that cannot be converted."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import SHARED
+from scipy.io import savemat
+
+from tracker.io.formats import FormatError
+from tracker.io.formats.convert import convert, detect_format
+from tracker.io.formats.utd_mhad import KINECT_JOINTS
+from tracker.io.recording import JOINT_NAMES, gt_in_vocabulary, load_recording
+
+UTD = SHARED / "realdata" / "utd_mhad_s1"
+
+
+def _dataset(root: Path, frames: int = 3, skeleton_frames: int | None = None) -> Path:
+    """A two-folder dataset like UTD-MHAD's: a bright square left of centre in the mirrored image,
+    and a skeleton whose joints all sit 2.5 m away, the head at Kinect X = 0.4, Y = 0.5."""
+    depth = np.zeros((240, 320, frames), np.uint16)
+    depth[100:110, 30:40, :] = 2500
+    skel = np.zeros((len(KINECT_JOINTS), 3, frames if skeleton_frames is None else skeleton_frames))
+    skel[:, 2] = 2.5
+    skel[KINECT_JOINTS.index("head"), 0] = 0.4
+    skel[KINECT_JOINTS.index("head"), 1] = 0.5
+    skel[KINECT_JOINTS.index("right_knee"), 0] = -0.2
+    (root / "Depth").mkdir()
+    (root / "Skeleton").mkdir()
+    savemat(root / "Depth" / "a1_s1_t1_depth.mat", {"d_depth": depth})
+    savemat(root / "Skeleton" / "a1_s1_t1_skeleton.mat", {"d_skel": skel})
+    return root / "Depth" / "a1_s1_t1_depth.mat"
+
+
+def test_a_sequence_is_unmirrored_into_the_contract_camera_with_kinect_joints(tmp_path: Path) -> None:
+    src = _dataset(tmp_path)
+    assert detect_format(src) == "utd-mhad"
+    meta = convert(src, tmp_path / "a1.npz")
+    rec = load_recording(tmp_path / "a1.npz")
+    assert len(rec) == 3 and rec.depth.shape[1:] == (240, 320)
+    assert (rec.depth[:, 100:110, 280:290] == 2500).all()  # columns 30-39 flipped to 319-30 .. 319-39
+    assert np.count_nonzero(rec.depth[0]) == 100
+    gt = gt_in_vocabulary(rec)
+    assert np.allclose(gt[:, JOINT_NAMES.index("head")], (-0.4, -0.5, 2.5))
+    assert np.allclose(gt[:, JOINT_NAMES.index("right_knee")], (0.2, 0.0, 2.5))
+    k = rec.intrinsics
+    assert (k.fx, k.cx, k.cy) == (285.6, 159.0, 120.0)
+    assert meta["fps"] == 30.0 and "not ground truth" in meta["reference"]
+    assert np.allclose(np.diff(rec.timestamps), 1 / 30.0)
+
+
+def test_a_sequence_without_its_skeleton_converts_without_ground_truth(tmp_path: Path) -> None:
+    src = _dataset(tmp_path)
+    (tmp_path / "Skeleton" / "a1_s1_t1_skeleton.mat").unlink()
+    meta = convert(src, tmp_path / "a1.npz")
+    assert "reference" not in meta
+    assert load_recording(tmp_path / "a1.npz").gt_joints is None
+
+
+@pytest.mark.parametrize("broken", ["frames", "shape", "corrupt", "missing"])
+def test_files_that_cannot_be_converted_are_refused_in_one_line(tmp_path: Path, broken: str) -> None:
+    src = _dataset(tmp_path, skeleton_frames=2 if broken == "frames" else None)
+    if broken == "shape":
+        savemat(src, {"d_depth": np.zeros((120, 160, 2), np.uint16)})
+    elif broken == "corrupt":
+        src.write_bytes(b"MATLAB 5.0 MAT-file" + bytes(50))
+    elif broken == "missing":
+        src = tmp_path / "Depth" / "a2_s1_t1_depth.mat"
+    with pytest.raises(FormatError) as err:
+        convert(src, tmp_path / "out.npz", "utd-mhad")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "out.npz").exists()
+
+
+def test_the_real_sequences_joints_fall_on_the_person(tmp_path: Path) -> None:
+    src = UTD / "Depth" / "a1_s1_t1_depth.mat"
+    if not src.is_file():
+        pytest.skip(f"no UTD-MHAD sequences at {UTD}")
+    convert(src, tmp_path / "a1.npz")
+    rec = load_recording(tmp_path / "a1.npz")
+    gt = gt_in_vocabulary(rec)
+    k = rec.intrinsics
+    u = np.round(k.fx * gt[..., 0] / gt[..., 2] + k.cx).astype(int)
+    v = np.round(k.fy * gt[..., 1] / gt[..., 2] + k.cy).astype(int)
+    inside = (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
+    frame = np.broadcast_to(np.arange(len(gt))[:, None], u.shape)
+    on_person = np.zeros(u.shape, bool)
+    on_person[inside] = rec.depth[frame[inside], v[inside], u[inside]] > 0
+    assert on_person.mean() > 0.9, on_person.mean()

@@ -1,0 +1,125 @@
+"""UTD-MHAD's Kinect v1 sequences as recordings (`convert --format utd-mhad`).
+
+UTD-MHAD (Chen, Jafari and Kehtarnavaz, ICIP 2015) ships one MATLAB file per sequence:
+`Depth/aA_sS_tT_depth.mat` holds `d_depth`, uint16 (240, 320, N) millimetres, the person already
+segmented (0 elsewhere); `Skeleton/aA_sS_tT_skeleton.mat` holds `d_skel`, (20, 3, N) metres, the
+Kinect SDK's own skeleton in Kinect camera space (X to the sensor's left, Y up, Z forward).
+
+The images are mirrored: their columns grow with X. Flipping the columns gives the contract's
+camera (x right, y down, z forward), where a skeleton point is (-X, -Y, Z) and the nominal Kinect
+v1 intrinsics at 320 x 240 (fx = fy = 285.6, cx = 159, cy = 120; a fit of the joints to the
+person's pixels, not a calibration) put 92-100% of each sequence's joints on the person.
+
+The skeleton is mapped onto the contract's vocabulary as `gt_joints`; it is Kinect's estimate,
+with its own conventions (hips higher and wider than anatomical, "spine" mid-torso standing for
+the chest), and meta says so. No skeleton beside the depth file: the recording has no ground
+truth.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tracker.io.formats import FormatError
+from tracker.io.recording import JOINT_NAMES, Intrinsics, RecordingError, save_recording
+
+WIDTH, HEIGHT = 320, 240
+FOCAL_PX, CX, CY = 285.6, 159.0, 120.0
+FPS = 30.0
+
+# The Kinect SDK's 20 joints, in the files' order.
+KINECT_JOINTS: tuple[str, ...] = (
+    "head", "shoulder_center", "spine", "hip_center",
+    "left_shoulder", "left_elbow", "left_wrist", "left_hand",
+    "right_shoulder", "right_elbow", "right_wrist", "right_hand",
+    "left_hip", "left_knee", "left_ankle", "left_foot",
+    "right_hip", "right_knee", "right_ankle", "right_foot",
+)  # fmt: skip
+
+# The contract's joint each is read from (the subject's own sides in both).
+VOCABULARY_FROM_KINECT: dict[str, str] = {
+    "head": "head", "neck": "shoulder_center", "chest": "spine", "pelvis": "hip_center",
+    **{f"{s}_{j}": f"{s}_{j}" for s in ("left", "right")
+       for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")},
+}  # fmt: skip
+
+
+def skeleton_path(depth_path: Path) -> Path | None:
+    """The skeleton file of a depth file: beside it, or in a `Skeleton` folder beside its folder."""
+    name = depth_path.name.replace("_depth.mat", "_skeleton.mat")
+    if name == depth_path.name:
+        return None
+    for candidate in (depth_path.with_name(name), depth_path.parent.parent / "Skeleton" / name):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _load(path: Path, key: str) -> np.ndarray:
+    from scipy.io import loadmat
+
+    try:
+        data = loadmat(str(path))
+    except Exception as exc:  # scipy raises several types for a corrupt or foreign file
+        raise FormatError(f"{path} is not a readable MATLAB file ({exc}).") from None
+    if key not in data:
+        raise FormatError(f"{path} has no {key!r} array; is it a UTD-MHAD {key[2:]} file?")
+    return np.asarray(data[key])
+
+
+def read_depth(path: str | Path) -> np.ndarray:
+    """(N, 240, 320) uint16 millimetres, columns flipped into the contract's camera."""
+    raw = _load(Path(path), "d_depth")
+    if raw.ndim == 2:
+        raw = raw[:, :, None]
+    if raw.ndim != 3 or raw.shape[:2] != (HEIGHT, WIDTH) or raw.shape[2] == 0:
+        raise FormatError(f"{path}: d_depth is {raw.shape}, expected ({HEIGHT}, {WIDTH}, frames).")
+    if not np.issubdtype(raw.dtype, np.integer):
+        raise FormatError(f"{path}: d_depth is {raw.dtype}, expected integer millimetres.")
+    return np.ascontiguousarray(np.transpose(raw, (2, 0, 1))[:, :, ::-1]).astype(np.uint16)
+
+
+def read_skeleton(path: str | Path, frames: int) -> np.ndarray:
+    """(N, 16, 3) float32 metres in the contract's camera and vocabulary; NaN where Kinect gave
+    no joint (all zeros)."""
+    raw = _load(Path(path), "d_skel").astype(np.float64)
+    if raw.ndim != 3 or raw.shape[:2] != (len(KINECT_JOINTS), 3):
+        raise FormatError(f"{path}: d_skel is {raw.shape}, expected ({len(KINECT_JOINTS)}, 3, frames).")
+    if raw.shape[2] != frames:
+        raise FormatError(f"{path} has {raw.shape[2]} skeleton frames for {frames} depth frames.")
+    kinect = np.transpose(raw, (2, 0, 1)) * np.array([-1.0, -1.0, 1.0])  # (N, 20, 3), x right, y down
+    index = [KINECT_JOINTS.index(VOCABULARY_FROM_KINECT[name]) for name in JOINT_NAMES]
+    joints = kinect[:, index]
+    joints[~np.isfinite(joints).all(axis=2) | (joints[:, :, 2] <= 0.0)] = np.nan
+    return joints.astype(np.float32)
+
+
+def convert_utd_mhad(src: str | Path, out: str | Path, fps: float | None = None) -> dict:
+    """Write the recording of one UTD-MHAD depth file (with its skeleton where found); returns
+    its meta."""
+    src = Path(src)
+    if not src.is_file():
+        raise FormatError(f"{src} does not exist; pass a UTD-MHAD *_depth.mat file.")
+    depth = read_depth(src)
+    skeleton = skeleton_path(src)
+    joints = None if skeleton is None else read_skeleton(skeleton, len(depth))
+    rate = float(fps if fps is not None else FPS)
+    meta = {
+        "format": "utd-mhad",
+        "sensor": "Microsoft Kinect v1 (structured light)",
+        "fps": rate,
+        "source": f"UTD-MHAD (Chen, Jafari, Kehtarnavaz, ICIP 2015): {src.name}",
+        "background_removed": True,
+        "mirrored": "columns flipped from the dataset's mirrored images",
+    }
+    if skeleton is not None:
+        meta["reference"] = f"{skeleton.name}: the Kinect SDK's own skeleton estimate, not ground truth"
+    intrinsics = Intrinsics(FOCAL_PX, FOCAL_PX, CX, CY, WIDTH, HEIGHT)
+    try:
+        save_recording(out, depth, intrinsics, np.arange(len(depth)) / rate, meta,
+                       gt_joints=joints, gt_joint_names=None if joints is None else JOINT_NAMES)  # fmt: skip
+    except RecordingError as exc:
+        raise FormatError(str(exc)) from None
+    return meta
