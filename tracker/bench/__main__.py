@@ -21,7 +21,9 @@ from tracker.params import TrackerParams
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
-BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh")
+BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh", "kinect")
+DEFAULT_KINECT_DIR = REPO.parent / "shared" / "realdata" / "utd_mhad_s1"
+KINECT_CONFIGS = ("ICP solver", "hill climb, combined (default)")
 
 
 def _cmd_generate(args: argparse.Namespace) -> None:
@@ -101,6 +103,20 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         from tracker.bench.mesh import run_mesh_bench
 
         result = run_mesh_bench(out_dir, docs=docs)
+    elif args.what == "kinect":
+        from tracker.bench.kinect import run_kinect_bench
+        from tracker.bench.speed import CONFIGS, _merged
+
+        names = args.config or list(KINECT_CONFIGS)
+        unknown = sorted(set(names) - set(CONFIGS))
+        if unknown:
+            raise UserError(f"--config {unknown[0]!r}: choose from {', '.join(repr(c) for c in CONFIGS)}")
+        folder = Path(args.kinect_dir)
+        if not (folder / "Depth").is_dir():
+            raise UserError(f"no UTD-MHAD Depth folder under {folder}; pass --kinect-dir")
+        base = load_params(args.params).to_dict()
+        configs = {n: TrackerParams.from_dict(_merged(base, CONFIGS[n])) for n in names}
+        result = run_kinect_bench(folder, out_dir / "kinect", configs, args.frames, args.clip, docs=docs)
     elif args.what == "speed":
         from tracker.bench.speed import CONFIGS, run_speed_bench
 
@@ -146,18 +162,23 @@ def build_parser() -> argparse.ArgumentParser:
     options.add_argument("--out-dir", default=str(REPO / "bench_results"))
     options.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
     options.add_argument("--frames", type=int, default=20,
-                       help="speed: frames of each recording; scenes: frames per scene")
+                       help="speed: frames of each recording; scenes: frames per scene; kinect: per sequence")
     options.add_argument("--recording", action="append",
                        help="speed: a recording to use (repeatable; default: the bundled ones); "
                             "association: a recording with ground truth (repeatable, required)")
     options.add_argument("--config", action="append", metavar="NAME",
-                         help="speed: only this tracker configuration (repeatable; default: all)")
+                         help="speed, kinect: only this tracker configuration (repeatable; default: "
+                              "all; kinect: the solver and the hill climb)")
     options.add_argument("--variant", action="append", metavar="NAME=JSON",
                        help="association: evidence parameters to replay, e.g. "
                             "'passes3={\"climb_passes\": 3}' (repeatable; default: the default "
                             "and three changes tried before)")
     options.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
-    options.add_argument("--clip", action="append", help="track: only this clip (file stem); repeatable")
+    options.add_argument("--clip", action="append",
+                         help="track: only this clip (file stem); kinect: only this sequence "
+                              "(e.g. a1); repeatable")
+    options.add_argument("--kinect-dir", default=str(DEFAULT_KINECT_DIR),
+                         help="kinect: the UTD-MHAD folder (Depth/, Skeleton/)")
     options.add_argument("--params", help="track: parameter JSON")
     options.add_argument("--compare", action="store_true",
                        help="track: model-based against combined on every recording, and a plot")
