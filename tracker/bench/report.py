@@ -34,6 +34,7 @@ TITLES: dict[str, str] = {
     "mesh": "Building the body meshes",
     "scenes": "Hard scenes",
     "quality": "Tracking quality: confidence, smoothing, left and right, camera set-ups",
+    "kinect": "Real Kinect v1 sequences against Kinect's own skeleton",
 }
 """Section name -> heading; a name not listed is its own heading."""
 
