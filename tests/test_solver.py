@@ -19,6 +19,7 @@ from tracker.observe.preprocess import preprocess
 from tracker.params import SolverParams, TrackerParams
 from tracker.search.climb import SearchResult
 from tracker.search.solver import PointTarget, Solver, solver_frame
+from tracker.search.terms import _nearest_vertices
 from tracker.tracker import Tracker
 
 WALL_M = 4.5
@@ -225,3 +226,17 @@ def test_a_detection_driven_candidate_beats_a_wrong_solver_result(model: BodyMod
     wrist = JOINT_NAMES.index("left_wrist")
     assert _joint_errors(model, wrong, truth)[wrist] > 0.3
     assert _joint_errors(model, out.state, truth)[wrist] < 0.06
+
+
+def test_the_nearest_vertex_search_finds_what_brute_force_finds(model: BodyModel, scene) -> None:
+    truth, frame = scene
+    solver = _solver(model, frame)
+    rng = np.random.default_rng(5)
+    state = truth + rng.normal(0.0, 0.05, N_DOF)
+    matched = solver.nearest_vertices(state)
+    verts = solver._posed[0]  # posed by that call
+    points = np.concatenate([solver.frame.points, solver.frame.points[:50] + [1.5, 0.0, 0.0]])  # some far off
+    found = _nearest_vertices(points, verts, 0.05)
+    d = ((points[:, None] - verts[None]) ** 2).sum(-1)
+    assert np.array_equal(d[np.arange(len(points)), found], d.min(axis=1))
+    assert np.array_equal(found[: len(matched)], matched)

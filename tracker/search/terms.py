@@ -102,29 +102,33 @@ def _nearest_vertices(points, verts, cell_m):
         fill[cell_of[i]] += 1
     nearest = np.empty(len(points), np.int64)
     for p in range(len(points)):
-        c = np.empty(3, np.int64)
-        for k in range(3):
-            c[k] = int(np.floor((points[p, k] - lo[k]) / cell_m))
+        p0, p1, p2 = points[p, 0], points[p, 1], points[p, 2]
+        c0 = int(np.floor((p0 - lo[0]) / cell_m))
+        c1 = int(np.floor((p1 - lo[1]) / cell_m))
+        c2 = int(np.floor((p2 - lo[2]) / cell_m))
         best, best_i = np.inf, -1
         ring = 0
         while True:
-            for cx in range(max(c[0] - ring, 0), min(c[0] + ring, dims[0] - 1) + 1):
-                for cy in range(max(c[1] - ring, 0), min(c[1] + ring, dims[1] - 1) + 1):
-                    for cz in range(max(c[2] - ring, 0), min(c[2] + ring, dims[2] - 1) + 1):
-                        if max(abs(cx - c[0]), abs(cy - c[1]), abs(cz - c[2])) != ring:
+            for cx in range(max(c0 - ring, 0), min(c0 + ring, dims[0] - 1) + 1):
+                for cy in range(max(c1 - ring, 0), min(c1 + ring, dims[1] - 1) + 1):
+                    for cz in range(max(c2 - ring, 0), min(c2 + ring, dims[2] - 1) + 1):
+                        if max(abs(cx - c0), abs(cy - c1), abs(cz - c2)) != ring:
                             continue
                         cell = (cx * dims[1] + cy) * dims[2] + cz
                         for q in range(starts[cell], starts[cell + 1]):
                             i = order[q]
-                            d = ((points[p, 0] - verts[i, 0]) ** 2 + (points[p, 1] - verts[i, 1]) ** 2
-                                 + (points[p, 2] - verts[i, 2]) ** 2)  # fmt: skip
+                            d = (p0 - verts[i, 0]) ** 2 + (p1 - verts[i, 1]) ** 2 + (p2 - verts[i, 2]) ** 2
                             if d < best:
                                 best, best_i = d, i
-            covered = True
-            for k in range(3):
-                if c[k] - ring > 0 or c[k] + ring < dims[k] - 1:
-                    covered = False
-            if covered or (best_i >= 0 and np.sqrt(best) <= ring * cell_m):
+            # Any vertex not yet seen lies beyond the searched cube's nearest face that has cells
+            # beyond it.
+            bound = np.inf
+            for k, ck, pk in ((0, c0, p0), (1, c1, p1), (2, c2, p2)):
+                if ck - ring > 0:
+                    bound = min(bound, pk - (lo[k] + (ck - ring) * cell_m))
+                if ck + ring < dims[k] - 1:
+                    bound = min(bound, lo[k] + (ck + ring + 1) * cell_m - pk)
+            if bound == np.inf or (best_i >= 0 and best <= bound * bound):
                 break
             ring += 1
         nearest[p] = best_i
