@@ -552,17 +552,10 @@ class Tracker:
         solver's points do not; the start's mean error over the eleven benchmark clips 72 mm
         against 55 mm.)"""
         gaussian = _gaussian(prior_fn)
-        sp = self.params.solver
-        n = sp.proposal_iterations
-        targets: tuple[PointTarget, ...] = ()
-        if prior_fn is None and self._start_detections:  # the start's: the limb's detections pull it
-            parts = {DOFS[d].part for d in limb}
-            targets = tuple(t for t in start_targets(self.model, best.state, self._start_detections,
-                                                     sp.start_target_m) if t.part in parts)  # fmt: skip
-        solved = [self._solve(lik, c, prior_fn, limb, n, targets, gaussian=gaussian, render=False)
-                  for c in cands]  # fmt: skip
+        n = self.params.solver.proposal_iterations
+        solved = [self._solve(lik, c, prior_fn, limb, n, gaussian=gaussian, render=False) for c in cands]
         top = min(solved, key=lambda r: r.cost)
-        won = self._solve(lik, top.state, prior_fn, limb, n, targets, gaussian=gaussian)
+        won = self._solve(lik, top.state, prior_fn, limb, n, gaussian=gaussian)
         if not won.score > best.score:
             return replace(best, hypotheses=best.hypotheses + won.hypotheses)
         return SearchResult(won.state, won.score, [*best.pass_scores, won.score],
