@@ -575,25 +575,14 @@ class Tracker:
         Arms and legs take one step each way: from a start with an arm wrong, more steps made
         it 17% long."""
         fit = self._local(2, 0.5, self.params.search.limb_poses, end_moves=False)
-        if not self._icp:
-            for kind, factor in _FIT_TRIALS:
-                previous_model = self.model
-                self._set_shape(_fit_shape(self.model.shape, kind, factor), lik)
-                r = self._climb(lik, best.state, fit)
-                if r.score > best.score:
-                    best = r
-                else:
-                    self.model = previous_model
-                    lik.set_mesh(self.model.tracking_mesh)
-            return best
         for kind, factor in _FIT_TRIALS:
-            steps = self.params.solver.fit_scale_steps if kind == "scale" else 1
+            steps = self.params.solver.fit_scale_steps if self._icp and kind == "scale" else 1
             for _ in range(steps):  # on while it helps
                 previous_model = self.model
-                ref = self._climb(lik, best.state, fit)
+                ref = self._climb(lik, best.state, fit) if self._icp else best
                 self._set_shape(_fit_shape(self.model.shape, kind, factor), lik)
                 r = self._climb(lik, best.state, fit)
-                if r.cost >= ref.cost:
+                if not ((r.cost < ref.cost) if self._icp else (r.score > best.score)):
                     self.model = previous_model
                     lik.set_mesh(self.model.tracking_mesh)
                     break

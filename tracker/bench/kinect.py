@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import evaluate
 from tracker.io.formats.utd_mhad import convert_utd_mhad
-from tracker.io.recording import JOINT_NAMES, Recording, load_recording, save_recording
+from tracker.io.recording import JOINT_NAMES, Recording, load_recording
 from tracker.params import TrackerParams
 from tracker.track import track_recording
 
@@ -32,12 +33,12 @@ def sequences(folder: Path, names: list[str] | None = None) -> list[Path]:
     return found
 
 
-def _first_frames(rec: Recording, frames: int, path: Path) -> Recording:
-    """The recording's first `frames` frames, written to `path` and loaded back."""
+def _first_frames(rec: Recording, frames: int) -> Recording:
+    """The recording's first `frames` frames."""
     n = min(frames, len(rec))
-    save_recording(path, rec.depth[:n], rec.intrinsics, rec.timestamps[:n], rec.meta,
-                   gt_joints=rec.gt_joints[:n], gt_joint_names=JOINT_NAMES)  # fmt: skip
-    return load_recording(path)
+    return replace(rec, depth=rec.depth[:n], timestamps=rec.timestamps[:n],
+                   amplitude=None if rec.amplitude is None else rec.amplitude[:n],
+                   gt_joints=None if rec.gt_joints is None else rec.gt_joints[:n])  # fmt: skip
 
 
 def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerParams], frames: int,
@@ -52,7 +53,7 @@ def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerPara
         converted = out_dir / f"{path.stem}.npz"
         if not converted.exists():
             convert_utd_mhad(path, converted)
-        rec = _first_frames(load_recording(converted), frames, out_dir / f"{path.stem}-{frames}.npz")
+        rec = _first_frames(load_recording(converted), frames)
         row: dict = {"sequence": path.stem.removesuffix("_depth"), "frames": len(rec)}
         for name, params in configs.items():
             started = time.perf_counter()

@@ -40,6 +40,16 @@ def _velocity_dot(n0, n1, n2, x0, x1, x2, d, axes, pivots):
     return n0 * (a1 * r2 - a2 * r1) + n1 * (a2 * r0 - a0 * r2) + n2 * (a0 * r1 - a1 * r0)
 
 
+@numba.njit(cache=True, inline="always")
+def _carried(rest, i, b, rot, pos, origins):
+    """Rest-pose point `rest[i]` carried by part b into the camera frame, as three scalars."""
+    m, t, o = rot[b], pos[b], origins[b]
+    l0, l1, l2 = rest[i, 0] - o[0], rest[i, 1] - o[1], rest[i, 2] - o[2]
+    return (m[0, 0] * l0 + m[0, 1] * l1 + m[0, 2] * l2 + t[0],
+            m[1, 0] * l0 + m[1, 1] * l1 + m[1, 2] * l2 + t[1],
+            m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2])  # fmt: skip
+
+
 @numba.njit(cache=True)
 def skin_posed(rest, bones, weights, faces, rot, pos, origins, verts_out, normals_out):
     """The tracking mesh posed by linear-blend skinning (V, 3) in verts_out, with its area-weighted
@@ -50,12 +60,10 @@ def skin_posed(rest, bones, weights, faces, rot, pos, origins, verts_out, normal
             w = weights[i, s]
             if w == 0.0:
                 continue
-            b = bones[i, s]
-            m, t, o = rot[b], pos[b], origins[b]
-            l0, l1, l2 = rest[i, 0] - o[0], rest[i, 1] - o[1], rest[i, 2] - o[2]
-            x0 += w * (m[0, 0] * l0 + m[0, 1] * l1 + m[0, 2] * l2 + t[0])
-            x1 += w * (m[1, 0] * l0 + m[1, 1] * l1 + m[1, 2] * l2 + t[1])
-            x2 += w * (m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2])
+            y0, y1, y2 = _carried(rest, i, bones[i, s], rot, pos, origins)
+            x0 += w * y0
+            x1 += w * y1
+            x2 += w * y2
         verts_out[i, 0], verts_out[i, 1], verts_out[i, 2] = x0, x1, x2
     normals_out[:] = 0.0
     for f in range(len(faces)):
@@ -157,11 +165,7 @@ def data_rows(points, rest, bones, weights, verts, normals, rot, pos, origins, a
             if w == 0.0:
                 continue
             b = bones[i, s]
-            m, t, o = rot[b], pos[b], origins[b]
-            l0, l1, l2 = rest[i, 0] - o[0], rest[i, 1] - o[1], rest[i, 2] - o[2]
-            x0 = m[0, 0] * l0 + m[0, 1] * l1 + m[0, 2] * l2 + t[0]
-            x1 = m[1, 0] * l0 + m[1, 1] * l1 + m[1, 2] * l2 + t[1]
-            x2 = m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2]
+            x0, x1, x2 = _carried(rest, i, b, rot, pos, origins)
             for d in range(n_dof):
                 if moves[b, d]:
                     j_out[p, d] -= w * _velocity_dot(n0, n1, n2, x0, x1, x2, d, axes, pivots)
