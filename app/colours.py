@@ -94,3 +94,10 @@ def depth_image(depth: np.ndarray | None, shape: tuple[int, int], near: float, f
     image = depth_colours(depth, near, far)
     image[~(depth > 0)] = 0
     return image
+
+
+def resize_nearest(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """An image at another size, each output pixel the input pixel it falls in."""
+    rows = (np.arange(shape[0]) * image.shape[0]) // shape[0]
+    cols = (np.arange(shape[1]) * image.shape[1]) // shape[1]
+    return image[rows[:, None], cols[None, :]]

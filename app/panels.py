@@ -17,12 +17,6 @@ STAGES = ("preprocess", "search", "finish", "total")
 _STAGE_COLOURS = ("#2a9d8f", "#e76f51", "#8d99ae", "#264653")
 
 
-def _resize_nearest(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    rows = (np.arange(shape[0]) * image.shape[0]) // shape[0]
-    cols = (np.arange(shape[1]) * image.shape[1]) // shape[1]
-    return image[rows[:, None], cols[None, :]]
-
-
 def frame_images(frame: Frame, stored: Stored | None) -> np.ndarray:
     """Measured depth | best rendered depth | residual, side by side, (H, 3W + 4, 3) uint8."""
     shape = frame.depth.shape
@@ -31,10 +25,10 @@ def frame_images(frame: Frame, stored: Stored | None) -> np.ndarray:
     residual = np.zeros_like(measured)
     d = None if stored is None else stored.result.diagnostics
     if d is not None and d.rendered is not None:
-        rendered = colours.depth_image(_resize_nearest(d.rendered, shape), shape, 0.5, 5.0)
+        rendered = colours.depth_image(colours.resize_nearest(d.rendered, shape), shape, 0.5, 5.0)
         if d.residual is not None:
             truncation = stored.params.likelihood.truncation_m
-            residual = colours.residual_colours(_resize_nearest(d.residual, shape), truncation)
+            residual = colours.residual_colours(colours.resize_nearest(d.residual, shape), truncation)
     gap = np.full((shape[0], 2, 3), 255, np.uint8)
     return np.concatenate([measured, gap, rendered, gap, residual], axis=1)
 

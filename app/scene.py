@@ -260,13 +260,11 @@ class SceneLayers:
         points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask]
         mode = options.colour_mode if result is not None else "depth"
         if mode == "residual" and result.diagnostics.residual is not None:
-            res = result.diagnostics.residual
-            rows = (np.arange(frame.depth.shape[0]) * res.shape[0]) // frame.depth.shape[0]
-            cols = (np.arange(frame.depth.shape[1]) * res.shape[1]) // frame.depth.shape[1]
-            full = res[rows[:, None], cols[None, :]][::s, ::s]
+            full = colours.resize_nearest(result.diagnostics.residual, frame.depth.shape)[::s, ::s]
             cols_rgb = colours.residual_colours(full[mask], stored.params.likelihood.truncation_m)
-        elif mode == "segmentation":
-            cols_rgb = colours.label_colours(result.diagnostics.preprocessed.labels[::s, ::s][mask])
+        elif mode == "segmentation":  # the labels are at the working resolution
+            labels = colours.resize_nearest(result.diagnostics.preprocessed.labels, frame.depth.shape)
+            cols_rgb = colours.label_colours(labels[::s, ::s][mask])
         else:
             cols_rgb = colours.depth_colours(depth[mask], 0.5, 5.0)
         if len(points) == 0:

@@ -171,6 +171,8 @@ class TrackerParams:
     init: InitParams = field(default_factory=InitParams)
     evidence: EvidenceParams = field(default_factory=EvidenceParams)
     solver: SolverParams = field(default_factory=SolverParams)
+    work_width: int = param(176, 64, 1280, "px", "frames wider than this are tracked reduced by a whole "
+                            "factor (cost fixed whatever the sensor; joints stay in metres)")
     detect: bool = param(True, help="detect head, hands and feet each frame")
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")

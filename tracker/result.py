@@ -70,7 +70,9 @@ NO_HYPOTHESES = Hypotheses(np.zeros((0, N_DOF)), np.zeros(0), np.zeros((0, len(J
 class Diagnostics:
     """How the tracker reached a frame's estimate: what the debugger shows besides the pose.
 
-    Images are at the likelihood's resolution (`likelihood.downsample`); None without an estimate.
+    Images and detection pixels are at the working resolution (the input reduced `reduction`
+    times, see tracker.observe.reduce; the rendered and residual images a further
+    `likelihood.downsample` times); images are None without an estimate.
     """
 
     hypotheses: Hypotheses
@@ -87,6 +89,7 @@ class Diagnostics:
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage, and "total"
     solver_iterations: int = 0  # the ICP solver's iterations this frame (0 with the hill climb)
     solver_residual_m: float = float("nan")  # its last RMS point-to-body distance
+    reduction: int = 1  # the input's pixels per working pixel, along each axis
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,6 +30,7 @@ from tracker.model.skeleton import BODY_CHAIN, DOFS, N_DOF, PARENTS, TRUNK_PARTS
 from tracker.model.skin import skin_vertices
 from tracker.observe.detect import Detection, DetectorError, detect_frame
 from tracker.observe.preprocess import Preprocessed, hiding_surfaces, preprocess
+from tracker.observe.reduce import reduced_frame, reduction_factor
 from tracker.params import EvidenceParams, SearchParams, TrackerParams
 from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult, Hypotheses
 from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
@@ -128,19 +129,22 @@ class Tracker:
     # --- one frame ---------------------------------------------------------------------
 
     def step(self, frame: Frame) -> FrameResult:
-        """Track one frame, in the paper's order: (1) preprocess (planes, the subject); (2) detect
-        heads, hands and feet; (3) search: the automatic start (`_start`), or predict with the
-        constant-velocity prior and climb from there (`_track`); (4) bring the detections the pose
-        does not explain into it (`_associate`); (5) judge the result: its likelihood apart from
-        the prior, the residual, lost or tracking, and the velocity carried to the next frame."""
+        """Track one frame, in the paper's order: (1) preprocess (planes, the subject) at the
+        working resolution (tracker.observe.reduce); (2) detect heads, hands and feet; (3) search:
+        the automatic start (`_start`), or predict with the constant-velocity prior and climb from
+        there (`_track`); (4) bring the detections the pose does not explain into it
+        (`_associate`); (5) judge the result: its likelihood apart from the prior, the residual,
+        lost or tracking, and the velocity carried to the next frame."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
+        reduction = reduction_factor(frame.intrinsics.width, self.params.work_width)
+        frame = reduced_frame(frame, reduction)
         pre = preprocess(frame, self.params.preprocess, previous=self.previous)
         self.previous = pre
         timings["preprocess"] = time.perf_counter() - t0
         if int(pre.subject_mask.sum()) < self.params.init.min_subject_px:
             self.reset()
-            return self._empty(frame, pre, timings)
+            return self._empty(frame, pre, timings, reduction)
         detections = self._detect(frame, pre, timings)
         lik = self._likelihood(frame)
         lkp = self.params.likelihood
@@ -161,7 +165,7 @@ class Tracker:
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
         out = self._judge(frame, pre, lik, result, assoc, tracked, prior_fn, status, detections, timings)
         timings["total"] = time.perf_counter() - t0
-        return out
+        return replace(out, diagnostics=replace(out.diagnostics, reduction=reduction))
 
     def _judge(self, frame: Frame, pre: Preprocessed, lik: DepthLikelihood, result: SearchResult,
                assoc: Association, tracked: np.ndarray, prior_fn: Objective | None, status: str,
@@ -316,7 +320,8 @@ class Tracker:
             self.likelihood.intrinsics.width * self.params.likelihood.downsample != intr.width
             or self.likelihood.intrinsics.height * self.params.likelihood.downsample != intr.height
         ):
-            self.close()
+            self.likelihood.close()
+            self.likelihood = None
         if self.likelihood is None:
             self.likelihood = DepthLikelihood(
                 intr, self.params.likelihood, self.params.renderer, self.params.render_batch,
@@ -593,7 +598,8 @@ class Tracker:
         self.model = BodyModel(shape, self.params.likelihood.mesh_faces)
         lik.set_mesh(self.model.tracking_mesh)
 
-    def _empty(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> FrameResult:
+    def _empty(self, frame: Frame, pre: Preprocessed, timings: dict[str, float],
+               reduction: int) -> FrameResult:
         timings["total"] = sum(timings.values())
         estimate = Estimate(
             index=frame.index, time=frame.time, status="no_subject", state=np.full(N_DOF, np.nan),
@@ -603,5 +609,5 @@ class Tracker:
         return FrameResult(estimate, Diagnostics(
             hypotheses=NO_HYPOTHESES, n_hypotheses=0, pass_scores=[], detections=[], outcomes=[],
             rendered=None, residual=None, vertices=None, mean_pixel_error=float("nan"),
-            unexplained=float("nan"), preprocessed=pre, timings=timings,
+            unexplained=float("nan"), preprocessed=pre, timings=timings, reduction=reduction,
         ))  # fmt: skip
