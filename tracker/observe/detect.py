@@ -40,10 +40,9 @@ from typing import Any
 
 import cv2
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra
 
 from tracker.io.recording import JOINT_NAMES, Frame, Intrinsics, Recording
+from tracker.observe.geodesic import NO_PREDECESSOR, components, spread_from
 from tracker.observe.preprocess import Preprocessed, PreprocessParams, preprocess
 
 LABELS: tuple[str, ...] = ("head", "hand", "foot")
@@ -213,23 +212,11 @@ def agex(
     pts = np.stack([xs[mask], ys[mask], z[mask]], axis=1).astype(np.float64)
 
     jump = params.edge_jump_m * max(1.0, step * pitch / params.target_pitch_m)
-    h, w = z.shape
-    src, dst, weight = [], [], []
-    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        a = np.s_[0 : h - dy, max(0, -dx) : w - max(0, dx)]
-        b = np.s_[dy:h, max(0, dx) : w - max(0, -dx)]
-        ok = mask[a] & mask[b] & (np.abs(z[a] - z[b]) < jump)
-        d = np.sqrt(
-            (xs[a] - xs[b])[ok] ** 2 + (ys[a] - ys[b])[ok] ** 2 + (z[a] - z[b])[ok] ** 2
-        )
-        src.append(index[a][ok])
-        dst.append(index[b][ok])
-        weight.append(d.astype(np.float64) + 1e-6)  # explicit zeros would be no edge
-    graph = csr_matrix(
-        (np.concatenate(weight), (np.concatenate(src), np.concatenate(dst))), shape=(n, n)
-    )
+    xs, ys = np.ascontiguousarray(xs, np.float32), np.ascontiguousarray(ys, np.float32)
+    z = np.ascontiguousarray(z, np.float32)
+    rows_img, cols_img = rows_img.astype(np.int64), cols_img.astype(np.int64)
     # The largest connected piece; the centre is its point nearest its centroid.
-    _, piece = connected_components(graph, directed=False)
+    piece = components(index, rows_img, cols_img, z, jump)
     main = piece == np.argmax(np.bincount(piece))
     if np.count_nonzero(main) < params.min_nodes:
         return AgexResult((), None, up, step)
@@ -238,7 +225,8 @@ def agex(
     centre_node = int(main_idx[np.argmin(np.sum((pts[main] - centroid) ** 2, axis=1))])
     centre = pts[centre_node]
 
-    dist, pred = dijkstra(graph, directed=False, indices=centre_node, return_predecessors=True)
+    dist, pred = np.full(n, np.inf), np.full(n, NO_PREDECESSOR, np.int64)
+    spread_from(centre_node, index, rows_img, cols_img, xs, ys, z, jump, dist, pred)
     from_centre = dist.copy()
     extrema: list[Extremum] = []
     for rank in range(params.n_points):
@@ -268,12 +256,7 @@ def agex(
                 rank=rank,
             )
         )
-        new_dist, new_pred = dijkstra(
-            graph, directed=False, indices=tip, return_predecessors=True, limit=float(dist[tip])
-        )
-        better = new_dist < dist
-        dist[better] = new_dist[better]
-        pred[better] = new_pred[better]
+        spread_from(tip, index, rows_img, cols_img, xs, ys, z, jump, dist, pred)  # the nearest source
     small = Intrinsics(
         k.fx / step, k.fy / step, (k.cx - off) / step, (k.cy - off) / step, z.shape[1], z.shape[0]
     )
