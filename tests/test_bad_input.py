@@ -131,8 +131,8 @@ def test_track_on_any_mix_of_good_and_bad_parts(case: tuple[dict[str, Any], str 
         out = Path(folder) / "R.npz"
         out.write_bytes(OLD_RESULT)
         code, err, _ = track_in_process(path, out, "--quiet")
-        if word is None:  # a good file is tracked: one row per frame, nobody in a 6x8 image
-            assert code == 0 and err == ""
+        if word is None:  # a good file is tracked: one row per frame, nobody in a 6x8 image, said once
+            assert code == 0 and err.startswith("warning: no person found") and len(err.splitlines()) == 1
             result = load_result(out)
             assert len(result) == T and np.isnan(result.joints).all()
         else:

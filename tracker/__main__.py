@@ -1,22 +1,28 @@
 """Command line: `python -m tracker {track,evaluate,detect,camera,info,convert,export} ...`.
 
-Errors a user can cause end as one sentence on stderr and exit status 2. The benchmarks, the
-recording generator and detector training have their own: `python -m tracker.bench`.
+Errors a user can cause end as one sentence on stderr and exit status 2; a path a command
+cannot write is found before the command does its work. The benchmarks, the recording generator
+and detector training have their own: `python -m tracker.bench`.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TextIO
 
 if TYPE_CHECKING:
     from tracker.params import TrackerParams
+    from tracker.result import FrameResult
 
 MIN_CAMERA_HEIGHT_M = 0.2  # `track --camera auto` takes a floor found nearer than this for none
 DEFAULT_EXPORT_FPS = 25.0  # the Stanford ToF rate, used when neither --fps nor --recording says
+PROGRESS_INTERVAL_S = 5.0  # `track` without a terminal: at most one progress line this often
 
 
 def load_params(path: str | None) -> TrackerParams:
@@ -29,13 +35,79 @@ def load_params(path: str | None) -> TrackerParams:
         raise UserError(str(exc)) from None
 
 
+def writable(path: str | Path, in_place: bool = False) -> Path:
+    """`path`, checked to be writable before the work that fills it (see output_problem)."""
+    from tracker.io.outpath import output_problem
+
+    problem = output_problem(Path(path), in_place)
+    if problem is not None:
+        raise UserError(f"cannot write {path}: {problem}.")
+    return Path(path)
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write a text output; a failure (a full disk, say) is one sentence, not a traceback."""
+    try:
+        path.write_text(text)
+    except OSError as exc:
+        raise UserError(f"cannot write {path} ({exc.strerror or exc}); check the folder.") from None
+
+
+class ProgressLines:
+    """Progress as plain lines, at most one every `interval_s`, for a stream that is no terminal
+    (a log file, CI, a pipe): a long run shows it is alive without a bar's carriage returns."""
+
+    def __init__(self, total: int, stream: TextIO, interval_s: float) -> None:
+        self.total, self.stream, self.interval_s = total, stream, interval_s
+        self.done = 0
+        self.start = self.last = time.monotonic()
+
+    def __call__(self, result: FrameResult, seconds: float) -> None:
+        from tracker.io.text import significant
+
+        self.done += 1
+        now = time.monotonic()
+        if now - self.last < self.interval_s:
+            return
+        self.last = now
+        rate = self.done / max(now - self.start, 1e-9)
+        left = (self.total - self.done) / rate
+        left_text = f"{left:.0f} s" if left < 120 else f"{left / 60:.0f} min"
+        print(f"frame {self.done}/{self.total} ({result.estimate.status}), {significant(rate, 2)} frames/s, "
+              f"about {left_text} left", file=self.stream, flush=True)
+
+
+@contextlib.contextmanager
+def frame_progress(total: int, quiet: bool) -> Iterator[Callable[[FrameResult, float], None] | None]:
+    """`track`'s per-frame callback: a bar on a terminal, ProgressLines on any other stderr,
+    none when quiet."""
+    if quiet:
+        yield None
+    elif sys.stderr.isatty():
+        from tqdm import tqdm
+
+        with tqdm(total=total, unit="frame", file=sys.stderr) as bar:
+
+            def draw(result: FrameResult, seconds: float) -> None:
+                bar.set_postfix(status=result.estimate.status, hyp=result.diagnostics.n_hypotheses,
+                                refresh=False)
+                bar.update(1)
+
+            yield draw
+    else:
+        yield ProgressLines(total, sys.stderr, PROGRESS_INTERVAL_S)
+
+
 def _cmd_track(args: argparse.Namespace) -> None:
-    from tqdm import tqdm
+    import numpy as np
 
     from tracker.io.recording import load_recording
     from tracker.io.results import save_result
+    from tracker.io.text import significant
     from tracker.track import track_recording
 
+    out = writable(args.out)
+    floor_csv = writable(args.floor_frame, in_place=True) if args.floor_frame else None
     params = load_params(args.params)
     rec = load_recording(args.recording)
     setup = None
@@ -48,28 +120,28 @@ def _cmd_track(args: argparse.Namespace) -> None:
         if setup is not None:
             print(f"camera {setup.height_m:.2f} m above the floor, tilted {setup.tilt_deg:.1f} deg, "
                   f"rolled {setup.roll_deg:.1f} deg")
-    with tqdm(total=len(rec), unit="frame", disable=args.quiet or None, file=sys.stderr) as bar:
-
-        def progress(result, seconds: float) -> None:
-            bar.set_postfix(status=result.estimate.status, hyp=result.diagnostics.n_hypotheses, refresh=False)
-            bar.update(1)
-
+    if floor_csv is not None and setup is None:  # said before tracking, not after
+        why = "none was found in the first frames" if args.camera == "auto" else "--camera upright skips it"
+        raise UserError(f"--floor-frame needs the floor: {why}.")
+    with frame_progress(len(rec), args.quiet) as progress:
         if setup is not None and setup.quarter_turns:
             from tracker.track import track_with_setup
 
             result = track_with_setup(rec, params, setup, on_frame=progress)
         else:
             result = track_recording(rec, params, on_frame=progress)
-    save_result(args.out, result)
+    save_result(out, result)
     fps = len(result) / max(float(result.frame_seconds.sum()), 1e-9)
-    print(f"wrote {args.out}: {len(result)} frames at {fps:.2f} frames/s")
-    if args.floor_frame:
-        if setup is None:
-            raise UserError("--floor-frame needs the floor: none was found in the first frames")
+    print(f"wrote {out}: {len(result)} frames at {significant(fps)} frames/s")
+    if not np.isfinite(result.joints).all(axis=(1, 2)).any():
+        print(f"warning: no person found in any of the {len(result)} frames: check the camera set-up "
+              "(--camera), the depth range (preprocess.min_range_m, max_range_m) or that the recording "
+              "shows a person", file=sys.stderr)
+    if floor_csv is not None and setup is not None:
         from tracker.track import floor_frame_csv
 
-        Path(args.floor_frame).write_text(floor_frame_csv(rec, result, setup))
-        print(f"wrote {args.floor_frame}: joints in the floor frame "
+        write_text(floor_csv, floor_frame_csv(rec, result, setup))
+        print(f"wrote {floor_csv}: joints in the floor frame "
               "(y up, origin on the floor below the camera)")
 
 
@@ -87,6 +159,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 def _cmd_convert(args: argparse.Namespace) -> None:
     from tracker.io.formats.convert import convert
 
+    writable(args.out)
     meta = convert(args.source, args.out, args.format, args.intrinsics, args.depth_scale, args.fps,
                    args.sensor)
     print(f"wrote {args.out} from {meta['format']} {args.source} at {meta['fps']:.2f} fps")
@@ -99,6 +172,8 @@ def _cmd_export(args: argparse.Namespace) -> None:
     from tracker.io.results import load_result
 
     result = load_result(args.result)
+    suffix = {"bvh": ".bvh", "csv": ".csv", "gltf": ".glb"}[args.format]
+    out = writable(args.out or Path(args.result).with_suffix(suffix), in_place=True)
     times = None
     fps = args.fps
     if args.recording is not None:
@@ -110,8 +185,6 @@ def _cmd_export(args: argparse.Namespace) -> None:
         fps = fps or rec.fps
     elif fps is not None:
         times = np.arange(len(result)) / fps
-    suffix = {"bvh": ".bvh", "csv": ".csv", "gltf": ".glb"}[args.format]
-    out = Path(args.out) if args.out else Path(args.result).with_suffix(suffix)
     try:
         if args.format == "csv":
             from tracker.io.export.csv import result_csv
@@ -164,6 +237,8 @@ def _cmd_camera(args: argparse.Namespace) -> None:
 
     rec = load_recording(args.recording)
     result = load_result(args.result) if args.result else None
+    if result is not None:
+        out = writable(args.out or Path(args.result).with_suffix(".floor.csv"), in_place=True)
     setup = estimate_setup(rec, args.frames)
     if setup is None:
         raise UserError(f"no floor found in {args.recording}; "
@@ -174,8 +249,7 @@ def _cmd_camera(args: argparse.Namespace) -> None:
         if len(result) != len(rec):
             raise UserError(f"the result has {len(result)} frames but {args.recording} has {len(rec)}; "
                             "pass the recording that was tracked.")
-        out = Path(args.out) if args.out else Path(args.result).with_suffix(".floor.csv")
-        out.write_text(floor_frame_csv(rec, result, setup))
+        write_text(out, floor_frame_csv(rec, result, setup))
         print(f"wrote {out}: joints in the floor frame (x right, y up, z towards the camera, metres)")
 
 
@@ -200,11 +274,17 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m tracker", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    track = sub.add_parser("track", help="track a recording, write a result .npz")
+    track = sub.add_parser(
+        "track", help="track a recording, write a result .npz",
+        description="Track a recording and write one result row per frame. The output paths are "
+        "checked before tracking starts. A run that finds nobody in any frame still writes its "
+        "result and exits 0, with a warning line on stderr.")  # fmt: skip
     track.add_argument("recording")
     track.add_argument("--out", required=True, help="result file to write")
     track.add_argument("--params", help="parameter JSON (any subset of the tree)")
-    track.add_argument("--quiet", action="store_true", help="no progress bar")
+    track.add_argument("--quiet", action="store_true",
+                       help=f"no progress (a bar on a terminal, else a line at most every "
+                            f"{PROGRESS_INTERVAL_S:.0f} s)")
     track.add_argument("--camera", choices=("auto", "upright"), default="auto",
                        help="auto: find the floor in the first frames and track a camera mounted "
                             "sideways or upside down as if upright; upright: take the images as they are")

@@ -17,6 +17,7 @@ import numpy as np
 
 from tracker.io.recording import JOINT_NAMES, Recording, gt_in_vocabulary, load_recording
 from tracker.io.results import TrackResult, load_result
+from tracker.io.text import significant
 
 THRESHOLD_MM = 100.0
 """P@10cm's radius; an error of exactly this much counts as within."""
@@ -95,6 +96,9 @@ def format_report(metrics: dict[str, Any]) -> str:
     def number(value: float | None, spec: str) -> str:
         return "-" if value is None else format(value, spec)
 
+    def rate(value: float | None) -> str:  # significant digits: a slow 0.04 fps must not read 0.0
+        return "-" if value is None else significant(value)
+
     lines = [f"{'joint':<16}{'mean mm':>9}{'P@10cm':>9}{'frames':>8}{'missing':>9}"]
     for name, s in metrics["per_joint"].items():
         lines.append(
@@ -105,7 +109,7 @@ def format_report(metrics: dict[str, Any]) -> str:
         f"overall: mean error {number(metrics['mean_error_mm'], '.1f')} mm, "
         f"P@10cm {number(metrics['p_at_10cm'], '.1%')} over {metrics['frames']} frames with "
         f"ground truth ({metrics['missing']} joint-frames without an estimate); tracker "
-        f"{number(metrics['fps'], '.1f')} fps (median {number(metrics['median_fps'], '.1f')})"
+        f"{rate(metrics['fps'])} fps (median {rate(metrics['median_fps'])})"
     )
     return "\n".join(lines)
 

@@ -7,6 +7,7 @@ full disk or Ctrl-C leaves either the old file or the complete new one, never a 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
@@ -75,14 +76,22 @@ def write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray], where: str,
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
+        _remove_quietly(tmp)
         raise error(
             f"{where}: {exc.strerror or exc}; check that the folder exists, is writable and "
             "has free space."
         ) from exc
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        _remove_quietly(tmp)
         raise
+
+
+def _remove_quietly(tmp: Path) -> None:
+    """Remove a temporary file if it is there. Never raises: where the write failed because the
+    folder is missing, a file or unwritable, removing fails too, and the write's error is the one
+    to report."""
+    with contextlib.suppress(OSError):
+        tmp.unlink(missing_ok=True)
 
 
 def decode_json(text: str) -> Any:
