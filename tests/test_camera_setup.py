@@ -1,13 +1,16 @@
 """Camera set-up: floor, height, tilt and roll from the first frames; turned images; floor frame."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import RECORDINGS, SHARED
 
 from tracker.bench.setups import still_recording
 from tracker.bench.synth import Scene, SensorModel
+from tracker.io.formats.convert import convert
 from tracker.io.recording import JOINT_NAMES, Intrinsics, Recording, load_recording
 from tracker.observe.camera_setup import (
     estimate_setup,
@@ -16,6 +19,7 @@ from tracker.observe.camera_setup import (
     turn_matrix,
     turned_recording,
 )
+from tracker.observe.preprocess import preprocess
 
 SENSOR = SensorModel(supersample=1)  # quick: the estimate does not need mixed edge pixels
 SETUPS = [  # height (m), tilt down (deg), quarter turns clockwise, subject distance (m)
@@ -129,3 +133,39 @@ def test_track_turns_a_portrait_camera_upright_and_writes_the_floor_frame(tmp_pa
     assert evaluate(result, rec)["p_at_10cm"] > 0.9
     header, first = (line.split(",") for line in csv.read_text().splitlines()[:2])
     assert 1.45 < float(first[header.index("head_y")]) < 1.9
+
+
+def _background_removed(rec: Recording, frames: int) -> list:
+    """The first frames with everything but the subject zeroed, as a person-segmenting camera
+    (Kinect's player mask) gives them."""
+    out = []
+    for i in range(frames):
+        f = rec.frame(i)
+        subject = preprocess(f).subject_mask
+        out.append(replace(f, depth=np.where(subject, f.depth, 0.0).astype(np.float32)))
+    return out
+
+
+def test_a_view_with_its_background_removed_has_no_floor_and_no_turn() -> None:
+    frames = _background_removed(load_recording(RECORDINGS / "walk.npz"), 4)
+    for f in frames:
+        pre = preprocess(f)
+        assert pre.floor_plane is None  # no plane through the person's own front or legs
+        assert pre.subject_mask.sum() >= 0.97 * np.count_nonzero(f.depth > 0)
+    assert estimate_setup(frames) is None
+
+
+def test_the_real_kinect_sequences_have_no_floor(tmp_path: Path) -> None:
+    src = SHARED / "realdata" / "utd_mhad_s1" / "Depth"
+    if not src.is_dir():
+        pytest.skip(f"no UTD-MHAD sequences at {src}")
+    for name in ("a10", "a24", "a12"):  # a floor was fitted through the person in each before
+        convert(src / f"{name}_s1_t1_depth.mat", tmp_path / f"{name}.npz")
+        rec = load_recording(tmp_path / f"{name}.npz")
+        assert estimate_setup(rec) is None, name
+        previous = None
+        for i in range(0, len(rec), 3):
+            f = rec.frame(i)
+            previous = preprocess(f, previous=previous)
+            assert previous.floor_plane is None, (name, i)
+            assert previous.subject_mask.sum() >= 0.9 * np.count_nonzero(f.depth > 0), (name, i)

@@ -9,7 +9,8 @@ contract's camera-frame joints are never changed; the floor frame is an extra vi
 
 The floor is searched by preprocessing's own floor fit in the image turned by each quarter turn
 (so any roll near one, and tilts up to 50 degrees); a candidate must be a plane the subject
-stands on, and of those the one with most inliers off the subject and the walls wins. Frames
+stands on, wider than a person, with almost nothing below it (preprocessing's own test), and of
+those the one with most inliers off the subject and the walls wins. Frames
 vote on the turn; the winner is refitted along the rays on its inliers of all frames.
 """
 
@@ -29,6 +30,7 @@ PRIOR_CONE_DEG = 50.0  # floor normals this far from the (turned) image's up are
 TOUCH_M = 0.25  # the subject's lowest points (1st percentile) this near a plane: it stands on it ...
 STANDING_M = 1.0  # ... and its highest (99th percentile) this far above it ...
 AXIS_DEG = 35.0  # ... and its long axis at most this far from the plane's normal
+FLOOR_WIDTH_M = 1.0  # a floor's points off the subject span at least this across the view
 INLIER_M = 0.04  # a far floor seen at a grazing angle is noisy: 4 cm across at 4 m (SR4000)
 REFIT_BANDS_M = (0.12, 0.08, 0.06, 0.04)  # the refit narrows its inlier band: a start off by a few cm
 WALL_MARGIN_M = 0.15  # points this near a wall are left out of the floor: mixed pixels at its base
@@ -121,7 +123,9 @@ def _floor_of_frame(frame: Frame, params: PreprocessParams) -> tuple[int, np.nda
         pre = preprocess(upright, replace(params, floor_max_tilt_deg=PRIOR_CONE_DEG,
                                           floor_ransac_iterations=RANSAC_ITERATIONS))  # fmt: skip
         plane = pre.floor_plane
-        if plane is None or (len(pre.points) and not _stands_on(pre.points, plane)):
+        # A floor is what the person stands on: a plane that leaves no subject (a person's own
+        # front, in a view whose background was removed) is none.
+        if plane is None or not len(pre.points) or not _stands_on(pre.points, plane):
             continue
         cloud = upright.intrinsics.backproject(upright.depth).reshape(-1, 3).T.astype(np.float64)
         near_subject = cv2.dilate(pre.subject_mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0
@@ -129,7 +133,11 @@ def _floor_of_frame(frame: Frame, params: PreprocessParams) -> tuple[int, np.nda
         for wall in pre.background_planes:
             free &= np.abs(wall[:3] @ cloud + wall[3]) >= WALL_MARGIN_M
         back = turn_matrix(turns)  # the upright camera's points -> this camera's
-        score = int(_inliers(plane, cloud[:, free]).sum())
+        on = _inliers(plane, cloud[:, free])
+        across = cloud[0, free][on]  # the upright camera's x: across the floor in view
+        if len(across) < 3 or np.subtract(*np.percentile(across, [95.0, 5.0])) < FLOOR_WIDTH_M:
+            continue  # narrower than a floor under someone standing: part of a person, a box top
+        score = int(on.sum())
         if best is None or score > best[0]:
             best = (score, turns, np.append(back @ plane[:3], plane[3]), back @ cloud[:, free])
     return None if best is None else best[1:]

@@ -67,6 +67,10 @@ class PreprocessParams:
         floor_search_fraction: the lower part of the image (by rows) where floor is sampled.
         floor_min_inlier_fraction: a floor must explain this share of the sampled points,
             otherwise there is none in view.
+        floor_below_m, floor_max_below_fraction: a floor has almost nothing under it: a plane
+            with more than this share of the sampled points further than floor_below_m below
+            it is no floor (a plane through a person whose background was removed, or through
+            the near floor and the foot of a wall, has a third of them).
         background_planes: how many large planes facing the camera (back wall, side wall) to
             remove together with everything behind them; the largest (in m2) goes first;
             0 disables.
@@ -107,6 +111,8 @@ class PreprocessParams:
     floor_max_tilt_deg: float = 35.0
     floor_search_fraction: float = 0.5
     floor_min_inlier_fraction: float = 0.1
+    floor_below_m: float = 0.15
+    floor_max_below_fraction: float = 0.05
     background_planes: int = 2
     background_ransac_iterations: int = 64
     background_inlier_m: float = 0.05
@@ -332,12 +338,14 @@ def _ransac_plane(
     rng: np.random.Generator,
     hypotheses: Sequence[np.ndarray],
     weights: np.ndarray | None = None,
+    max_below: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray | None, float]:
     """The plane with most inliers among random triples and `hypotheses`, and its score.
 
     The score is the inlier count, or the inliers' summed `weights`. Only planes with the camera
-    on their positive side and a normal within max_angle_deg of `prior` compete; all hypotheses
-    are scored at once as one (points x hypotheses) product.
+    on their positive side and a normal within max_angle_deg of `prior` compete, and with
+    `max_below` = (metres, share) only those with at most that share of the points further than
+    that below them; all hypotheses are scored at once as one (points x hypotheses) product.
     """
     if len(points) < 3:
         return None, 0
@@ -354,8 +362,15 @@ def _ransac_plane(
     planes = planes[planes[:, :3] @ prior >= math.cos(math.radians(max_angle_deg))]
     if not len(planes):
         return None, 0
-    inliers = np.abs(points @ planes[:, :3].T + planes[:, 3]) < inlier_m
+    distance = points @ planes[:, :3].T + planes[:, 3]
+    inliers = np.abs(distance) < inlier_m
     scores = inliers.sum(axis=0) if weights is None else weights @ inliers
+    if max_below is not None:
+        below_m, share = max_below
+        possible = (distance < -below_m).sum(axis=0) <= share * len(points)
+        if not possible.any():
+            return None, 0
+        scores = np.where(possible, scores, -1)
     best = int(np.argmax(scores))
     return planes[best], float(scores[best])
 
@@ -402,12 +417,15 @@ def _fit_floor(
     sample = _sample(cloud, lower, params.ransac_sample, rng)
     hypotheses = [] if previous is None else [previous]
     iterations = params.floor_ransac_iterations // (4 if hypotheses else 1) or 1
-    plane, count = _ransac_plane(
-        sample, up, params.floor_max_tilt_deg, params.floor_inlier_m, iterations, rng, hypotheses
-    )
+    below = (params.floor_below_m, params.floor_max_below_fraction)
+    plane, count = _ransac_plane(sample, up, params.floor_max_tilt_deg, params.floor_inlier_m,
+                                 iterations, rng, hypotheses, max_below=below)  # fmt: skip
     if plane is None or count < max(3, params.floor_min_inlier_fraction * len(sample)):
         return None
-    return _refine_plane(sample, plane, params.floor_inlier_m, up, params.floor_max_tilt_deg)
+    plane = _refine_plane(sample, plane, params.floor_inlier_m, up, params.floor_max_tilt_deg)
+    # The refit may tilt it onto what it was not fitted to; judged again on the same points.
+    under = np.count_nonzero(sample @ plane[:3] + plane[3] < -params.floor_below_m)
+    return plane if under <= params.floor_max_below_fraction * len(sample) else None
 
 
 def _remove_background_planes(
