@@ -151,6 +151,7 @@ class Solver:
         self._buffers = (np.zeros(n), np.zeros((n, N_DOF)), np.zeros(2 * s), np.zeros((2 * s, N_DOF)),
                          np.zeros(2 * s, np.int64), np.zeros(c), np.zeros((c, N_DOF)))  # fmt: skip
         self._posed = (np.zeros_like(self.rest), np.zeros_like(self.rest))  # vertices, normals
+        self._rms_of: dict[bytes, float] = {}  # each solve's end, so that the result's is not posed again
 
     def evaluate(self, state: np.ndarray, prior: Gaussian | None = None,
                  targets: tuple[PointTarget, ...] = ()) -> float:
@@ -163,6 +164,9 @@ class Solver:
         r_d, j_d = self._buffers[0], self._buffers[1]
         if not len(r_d):
             return float("nan")
+        known = self._rms_of.get(np.asarray(state, np.float64).tobytes())
+        if known is not None:
+            return known
         chain, t = PosedChain(self.tables, state), self.tables
         self._data_rows((chain.rot, chain.pos, t.origins, chain.axes, chain.pivots, t.moves), r_d, j_d)
         return float(np.sqrt(np.mean(r_d**2)))
@@ -208,6 +212,7 @@ class Solver:
                 lam *= 10.0
                 if lam > 1e8:
                     break
+        self._rms_of[x.tobytes()] = rows.data_rms_m
         return Solution(x, rows.cost, used, costs, rows.data_rms_m)
 
     # --- the objective ----------------------------------------------------------------
