@@ -89,9 +89,9 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) unit outward normals of a posed mesh, area-weighted over the adjacent faces."""
     v = vertices.astype(np.float64)
     face_n = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-    normals = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], face_n)
+    corners = faces.T.ravel()  # each face's normal goes to its three corners (bincount: no add.at)
+    normals = np.stack([np.bincount(corners, weights=np.tile(face_n[:, c], 3), minlength=len(v))
+                        for c in range(3)], axis=1)  # fmt: skip
     return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
 
 

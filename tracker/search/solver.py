@@ -152,6 +152,7 @@ class Solver:
                          np.zeros(2 * s, np.int64), np.zeros(c), np.zeros((c, N_DOF)))  # fmt: skip
         self._posed = (np.zeros_like(self.rest), np.zeros_like(self.rest))  # vertices, normals
         self._rms_of: dict[bytes, float] = {}  # each solve's end, so that the result's is not posed again
+        self._last_end: tuple[bytes, Gaussian | None, tuple, _Rows] | None = None  # the last solve's end
 
     def evaluate(self, state: np.ndarray, prior: Gaussian | None = None,
                  targets: tuple[PointTarget, ...] = ()) -> float:
@@ -192,7 +193,11 @@ class Solver:
         n_iter = p.iterations if iterations is None else iterations
         mask = np.ones(N_DOF, bool) if free is None else np.asarray(free, bool)
         x = np.clip(np.asarray(start, np.float64), LOWER, UPPER)
-        rows = self._rows(x, prior, targets)
+        memo = self._last_end
+        if memo is not None and memo[1] is prior and memo[2] is targets and memo[0] == x.tobytes():
+            rows = memo[3]  # a solve that goes on from where the last one ended (the trunk's)
+        else:
+            rows = self._rows(x, prior, targets)
         costs = [rows.cost]
         lam = p.damping
         used = 0
@@ -213,6 +218,7 @@ class Solver:
                 if lam > 1e8:
                     break
         self._rms_of[x.tobytes()] = rows.data_rms_m
+        self._last_end = (x.tobytes(), prior, targets, rows)
         return Solution(x, rows.cost, used, costs, rows.data_rms_m)
 
     # --- the objective ----------------------------------------------------------------
