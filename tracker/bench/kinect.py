@@ -19,7 +19,7 @@ import numpy as np
 from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import evaluate
 from tracker.io.formats.utd_mhad import convert_utd_mhad
-from tracker.io.recording import JOINT_NAMES, Recording, load_recording
+from tracker.io.recording import JOINT_NAMES, Recording, gt_in_vocabulary, load_recording
 from tracker.params import TrackerParams
 from tracker.track import track_recording
 
@@ -55,13 +55,18 @@ def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerPara
             convert_utd_mhad(path, converted)
         rec = _first_frames(load_recording(converted), frames)
         row: dict = {"sequence": path.stem.removesuffix("_depth"), "frames": len(rec)}
+        reference = gt_in_vocabulary(rec).astype(np.float64)
         for name, params in configs.items():
             started = time.perf_counter()
             result = track_recording(rec, params)
             m = evaluate(result, rec)
+            offsets = body_frame_offsets(result.joints.astype(np.float64), reference)
             row[name] = {"p_at_10cm": m["p_at_10cm"], "mean_error_mm": m["mean_error_mm"],
                          "seconds": time.perf_counter() - started,
-                         "per_joint_mm": {k: v["mean_error_mm"] for k, v in m["per_joint"].items()}}
+                         "per_joint_mm": {k: v["mean_error_mm"] for k, v in m["per_joint"].items()},
+                         "per_joint_p": {k: v["p_at_10cm"] for k, v in m["per_joint"].items()},
+                         "offset_sum_m": np.nansum(offsets, axis=0).tolist(),
+                         "offset_count": np.isfinite(offsets).all(axis=2).sum(axis=0).tolist()}
             print(f"{row['sequence']:<10} {name:<32} P@10cm {m['p_at_10cm']:.3f} "
                   f"{m['mean_error_mm']:6.1f} mm", flush=True)  # fmt: skip
         rows.append(row)
@@ -73,15 +78,41 @@ def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerPara
     return out
 
 
+def body_frame(joints: np.ndarray) -> np.ndarray:
+    """(T, 16, 3) skeleton -> (T, 3, 3) rows up, left, forward of its body (the subject's own
+    left; forward out of the chest), NaN where the hips or shoulders are missing."""
+    j = {n: joints[:, JOINT_NAMES.index(n)] for n in ("pelvis", "neck", "left_hip", "right_hip")}
+    up = j["neck"] - j["pelvis"]
+    up /= np.linalg.norm(up, axis=1, keepdims=True)
+    left = j["left_hip"] - j["right_hip"]
+    left -= (left * up).sum(axis=1, keepdims=True) * up
+    left /= np.linalg.norm(left, axis=1, keepdims=True)
+    return np.stack([up, left, np.cross(left, up)], axis=1)
+
+
+def body_frame_offsets(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(T, 16, 3) estimate - reference per joint, in the reference's body frame (up, left,
+    forward): where a convention differs (a "spine" joint lower than the sternum, hips higher), the
+    offset is the same frame after frame, unlike an error."""
+    return np.einsum("tab,tjb->tja", body_frame(reference), estimate - reference)
+
+
 def _pooled(rows: list[dict], name: str) -> dict:
-    """P@10cm and mean error over every frame of every sequence, and per joint."""
+    """P@10cm and mean error over every frame of every sequence, and per joint; each joint's mean
+    offset from the reference in its body frame (mm)."""
     w = np.array([r["frames"] for r in rows], float)
     p = np.array([r[name]["p_at_10cm"] for r in rows])
     e = np.array([r[name]["mean_error_mm"] for r in rows])
     joints = {j: float(np.nansum(w * np.array([r[name]["per_joint_mm"][j] for r in rows])) / w.sum())
               for j in JOINT_NAMES}  # fmt: skip
+    joint_p = {j: float(np.nansum(w * np.array([r[name]["per_joint_p"][j] for r in rows])) / w.sum())
+               for j in JOINT_NAMES}  # fmt: skip
+    total = np.sum([r[name]["offset_sum_m"] for r in rows], axis=0)
+    count = np.sum([r[name]["offset_count"] for r in rows], axis=0)
+    offsets = 1000.0 * total / np.maximum(count, 1)[:, None]
     return {"p_at_10cm": float((w * p).sum() / w.sum()), "mean_error_mm": float((w * e).sum() / w.sum()),
-            "frames": int(w.sum()), "per_joint_mm": joints}  # fmt: skip
+            "frames": int(w.sum()), "per_joint_mm": joints, "per_joint_p": joint_p,
+            "offset_mm": {j: [round(float(v), 1) for v in offsets[k]] for k, j in enumerate(JOINT_NAMES)}}
 
 
 def markdown(out: dict, names: list[str]) -> str:
@@ -101,8 +132,13 @@ def markdown(out: dict, names: list[str]) -> str:
     total = out["overall"]
     cells = " | ".join(f"{total[n]['p_at_10cm']:.3f} | {total[n]['mean_error_mm']:.1f}" for n in names)
     lines.append(f"| **all** | {total[names[0]]['frames']} | {cells} |")
-    lines += ["", "| joint | " + " | ".join(f"mean mm {n}" for n in names) + " |",
-              "| --- | " + " | ".join("---:" for _ in names) + " |"]  # fmt: skip
+    lines += ["", "Per joint: P@10cm, mean distance, and the mean offset of the estimate from Kinect's joint",
+              "in the body's own axes (mm; up, the subject's left, forward). An offset that stays the",
+              "same frame after frame is a difference of definition, not of tracking.", "",
+              "| joint | " + " | ".join(f"P@10cm {n} | mean mm {n} | offset up, left, fwd {n}" for n in names)
+              + " |", "| --- | " + " | ".join("---: | ---: | ---:" for _ in names) + " |"]  # fmt: skip
     for j in JOINT_NAMES:
-        lines.append(f"| {j} | " + " | ".join(f"{total[n]['per_joint_mm'][j]:.1f}" for n in names) + " |")
+        cells = [f"{total[n]['per_joint_p'][j]:.2f} | {total[n]['per_joint_mm'][j]:.1f} | "
+                 + ", ".join(f"{v:.0f}" for v in total[n]["offset_mm"][j]) for n in names]  # fmt: skip
+        lines.append(f"| {j} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
