@@ -28,6 +28,8 @@ def _dataset(root: Path, frames: int = 3, skeleton_frames: int | None = None) ->
     skel[KINECT_JOINTS.index("head"), 0] = 0.4
     skel[KINECT_JOINTS.index("head"), 1] = 0.5
     skel[KINECT_JOINTS.index("right_knee"), 0] = -0.2
+    skel[KINECT_JOINTS.index("hip_center"), 1] = 0.1  # Kinect's hip centre above its hips
+    skel[KINECT_JOINTS.index("left_hip"), 0], skel[KINECT_JOINTS.index("right_hip"), 0] = 0.12, -0.1
     (root / "Depth").mkdir()
     (root / "Skeleton").mkdir()
     savemat(root / "Depth" / "a1_s1_t1_depth.mat", {"d_depth": depth})
@@ -46,6 +48,10 @@ def test_a_sequence_is_unmirrored_into_the_contract_camera_with_kinect_joints(tm
     gt = gt_in_vocabulary(rec)
     assert np.allclose(gt[:, JOINT_NAMES.index("head")], (-0.4, -0.5, 2.5))
     assert np.allclose(gt[:, JOINT_NAMES.index("right_knee")], (0.2, 0.0, 2.5))
+    hips = gt[:, [JOINT_NAMES.index("left_hip"), JOINT_NAMES.index("right_hip")]].mean(axis=1)
+    assert np.allclose(gt[:, JOINT_NAMES.index("pelvis")], hips)  # not Kinect's higher hip centre
+    assert np.allclose(hips, (-0.01, 0.0, 2.5))
+    assert np.isnan(gt[:, [JOINT_NAMES.index("neck"), JOINT_NAMES.index("chest")]]).all()
     k = rec.intrinsics
     assert (k.fx, k.cx, k.cy) == (285.6, 159.0, 120.0)
     assert meta["fps"] == 30.0 and "not ground truth" in meta["reference"]
@@ -82,11 +88,16 @@ def test_the_real_sequences_joints_fall_on_the_person(tmp_path: Path) -> None:
     convert(src, tmp_path / "a1.npz")
     rec = load_recording(tmp_path / "a1.npz")
     gt = gt_in_vocabulary(rec)
+    # Kinect has no joint of the neck's or the chest's definition; the pelvis is its hips' midpoint.
+    known = np.isfinite(gt).all(axis=2)
+    assert not known[:, [JOINT_NAMES.index("neck"), JOINT_NAMES.index("chest")]].any()
+    assert known[:, JOINT_NAMES.index("pelvis")].all()
     k = rec.intrinsics
-    u = np.round(k.fx * gt[..., 0] / gt[..., 2] + k.cx).astype(int)
-    v = np.round(k.fy * gt[..., 1] / gt[..., 2] + k.cy).astype(int)
-    inside = (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
+    with np.errstate(invalid="ignore"):
+        u = np.round(k.fx * np.nan_to_num(gt[..., 0]) / gt[..., 2] + k.cx)
+        v = np.round(k.fy * np.nan_to_num(gt[..., 1]) / gt[..., 2] + k.cy)
+    inside = known & (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
     frame = np.broadcast_to(np.arange(len(gt))[:, None], u.shape)
     on_person = np.zeros(u.shape, bool)
-    on_person[inside] = rec.depth[frame[inside], v[inside], u[inside]] > 0
-    assert on_person.mean() > 0.9, on_person.mean()
+    on_person[inside] = rec.depth[frame[inside], v[inside].astype(int), u[inside].astype(int)] > 0
+    assert on_person[known].mean() > 0.9, on_person[known].mean()

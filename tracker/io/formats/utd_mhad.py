@@ -10,9 +10,10 @@ camera (x right, y down, z forward), where a skeleton point is (-X, -Y, Z) and t
 v1 intrinsics at 320 x 240 (fx = fy = 285.6, cx = 159, cy = 120; a fit of the joints to the
 person's pixels, not a calibration) put 92-100% of each sequence's joints on the person.
 
-The skeleton is mapped onto the contract's vocabulary as `gt_joints`; it is Kinect's estimate,
-with its own conventions (hips higher and wider than anatomical, "spine" mid-torso standing for
-the chest), and meta says so. No skeleton beside the depth file: the recording has no ground
+The skeleton is mapped onto the contract's vocabulary as `gt_joints` where Kinect has a joint of
+the same definition (`VOCABULARY_FROM_KINECT`: no neck or chest, the pelvis from the two hips); it
+is Kinect's estimate, with its own conventions (hips higher and wider than anatomical), and meta
+says so. No skeleton beside the depth file: the recording has no ground
 truth.
 """
 
@@ -38,10 +39,14 @@ KINECT_JOINTS: tuple[str, ...] = (
     "right_hip", "right_knee", "right_ankle", "right_foot",
 )  # fmt: skip
 
-# The contract's joint each is read from (the subject's own sides in both).
-VOCABULARY_FROM_KINECT: dict[str, str] = {
-    "head": "head", "neck": "shoulder_center", "chest": "spine", "pelvis": "hip_center",
-    **{f"{s}_{j}": f"{s}_{j}" for s in ("left", "right")
+# The Kinect joints each vocabulary joint is read from (their mean; the subject's own sides in
+# both). The pelvis is by definition the midpoint of the two hip joints, which Kinect's
+# hip_center is not (it sits about 10 cm higher); the neck (the base of the skull) and the chest
+# (the sternum level of the spine) have no Kinect joint (its shoulder_center is at the base of
+# the neck, its spine mid-torso, 10 and 21 cm below ours on the real sequences) and stay NaN.
+VOCABULARY_FROM_KINECT: dict[str, tuple[str, ...]] = {
+    "head": ("head",), "pelvis": ("left_hip", "right_hip"),
+    **{f"{s}_{j}": (f"{s}_{j}",) for s in ("left", "right")
        for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")},
 }  # fmt: skip
 
@@ -81,19 +86,30 @@ def read_depth(path: str | Path) -> np.ndarray:
     return np.ascontiguousarray(np.transpose(raw, (2, 0, 1))[:, :, ::-1]).astype(np.uint16)
 
 
-def read_skeleton(path: str | Path, frames: int) -> np.ndarray:
-    """(N, 16, 3) float32 metres in the contract's camera and vocabulary; NaN where Kinect gave
-    no joint (all zeros)."""
+def read_kinect_skeleton(path: str | Path, frames: int) -> np.ndarray:
+    """(N, 20, 3) float64 metres: all of Kinect's joints (KINECT_JOINTS order) in the contract's
+    camera, NaN where Kinect gave none (all zeros). Its hand and foot joints, which the vocabulary
+    lacks, are what hand and foot detections are compared with."""
     raw = _load(Path(path), "d_skel").astype(np.float64)
     if raw.ndim != 3 or raw.shape[:2] != (len(KINECT_JOINTS), 3):
         raise FormatError(f"{path}: d_skel is {raw.shape}, expected ({len(KINECT_JOINTS)}, 3, frames).")
     if raw.shape[2] != frames:
         raise FormatError(f"{path} has {raw.shape[2]} skeleton frames for {frames} depth frames.")
-    kinect = np.transpose(raw, (2, 0, 1)) * np.array([-1.0, -1.0, 1.0])  # (N, 20, 3), x right, y down
-    index = [KINECT_JOINTS.index(VOCABULARY_FROM_KINECT[name]) for name in JOINT_NAMES]
-    joints = kinect[:, index]
-    joints[~np.isfinite(joints).all(axis=2) | (joints[:, :, 2] <= 0.0)] = np.nan
-    return joints.astype(np.float32)
+    kinect = np.transpose(raw, (2, 0, 1)) * np.array([-1.0, -1.0, 1.0])  # x right, y down
+    kinect[~np.isfinite(kinect).all(axis=2) | (kinect[:, :, 2] <= 0.0)] = np.nan
+    return kinect
+
+
+def read_skeleton(path: str | Path, frames: int) -> np.ndarray:
+    """(N, 16, 3) float32 metres in the contract's camera and vocabulary; NaN where Kinect gave
+    no joint (all zeros)."""
+    kinect = read_kinect_skeleton(path, frames)
+    out = np.full((len(kinect), len(JOINT_NAMES), 3), np.nan)
+    for j, name in enumerate(JOINT_NAMES):
+        sources = [KINECT_JOINTS.index(k) for k in VOCABULARY_FROM_KINECT.get(name, ())]
+        if sources:
+            out[:, j] = kinect[:, sources].mean(axis=1)
+    return out.astype(np.float32)
 
 
 def convert_utd_mhad(src: str | Path, out: str | Path, fps: float | None = None) -> dict:
@@ -115,7 +131,9 @@ def convert_utd_mhad(src: str | Path, out: str | Path, fps: float | None = None)
         "mirrored": "columns flipped from the dataset's mirrored images",
     }
     if skeleton is not None:
-        meta["reference"] = f"{skeleton.name}: the Kinect SDK's own skeleton estimate, not ground truth"
+        meta["reference"] = (f"{skeleton.name}: the Kinect SDK's own skeleton estimate, not ground truth; "
+                             "no neck or chest (Kinect has no joint of their definition), the pelvis "
+                             "the midpoint of its two hips")  # fmt: skip
     intrinsics = Intrinsics(FOCAL_PX, FOCAL_PX, CX, CY, WIDTH, HEIGHT)
     try:
         save_recording(out, depth, intrinsics, np.arange(len(depth)) / rate, meta,
