@@ -21,7 +21,8 @@ from tracker.params import TrackerParams
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
-BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh", "kinect")
+BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh", "kinect",
+              "detect-kinect")
 DEFAULT_KINECT_DIR = REPO.parent / "shared" / "realdata" / "utd_mhad_s1"
 KINECT_CONFIGS = ("ICP solver", "hill climb, combined (default)")
 
@@ -117,6 +118,23 @@ def _cmd_bench(args: argparse.Namespace) -> None:
         base = load_params(args.params).to_dict()
         configs = {n: TrackerParams.from_dict(_merged(base, CONFIGS[n])) for n in names}
         result = run_kinect_bench(folder, out_dir / "kinect", configs, args.frames, args.clip, docs=docs)
+    elif args.what == "detect-kinect":
+        from tracker.bench.detect_kinect import run_detect_kinect_bench
+        from tracker.observe.detect import DetectorError
+
+        folder = Path(args.kinect_dir)
+        if not (folder / "Depth").is_dir():
+            raise UserError(f"no UTD-MHAD Depth folder under {folder}; pass --kinect-dir")
+        if args.every < 1:
+            raise UserError(f"--every {args.every}: give a whole number of at least 1")
+        model = Path(args.model) if args.model else None
+        if model is not None and not model.is_file():
+            raise UserError(f"--model {model}: no such file (a detector.yml.gz with its .json beside it)")
+        try:
+            result = run_detect_kinect_bench(folder, out_dir / "detect_kinect", args.every, args.clip, model,
+                                             docs=docs)
+        except (DetectorError, FileNotFoundError) as exc:
+            raise UserError(str(exc)) from None
     elif args.what == "speed":
         from tracker.bench.speed import CONFIGS, run_speed_bench
 
@@ -175,10 +193,15 @@ def build_parser() -> argparse.ArgumentParser:
                             "and three changes tried before)")
     options.add_argument("--clip-seconds", type=float, default=4.0, help="track: length of each recording")
     options.add_argument("--clip", action="append",
-                         help="track: only this clip (file stem); kinect: only this sequence "
-                              "(e.g. a1); repeatable")
+                         help="track: only this clip (file stem); kinect, detect-kinect: only this "
+                              "sequence (e.g. a1); repeatable")
     options.add_argument("--kinect-dir", default=str(DEFAULT_KINECT_DIR),
-                         help="kinect: the UTD-MHAD folder (Depth/, Skeleton/)")
+                         help="kinect, detect-kinect: the UTD-MHAD folder (Depth/, Skeleton/)")
+    options.add_argument("--every", type=int, default=3, metavar="N",
+                         help="detect-kinect: score every N-th frame of each sequence")
+    options.add_argument("--model", metavar="YML",
+                         help="detect-kinect: this detector (detector.yml.gz with its .json beside it) "
+                              "instead of the shipped one")
     options.add_argument("--params", help="track: parameter JSON")
     options.add_argument("--compare", action="store_true",
                        help="track: model-based against combined on every recording, and a plot")

@@ -35,6 +35,7 @@ TITLES: dict[str, str] = {
     "scenes": "Hard scenes",
     "quality": "Tracking quality: confidence, smoothing, left and right, camera set-ups",
     "kinect": "Real Kinect v1 sequences against Kinect's own skeleton",
+    "detect-kinect": "Head, hand and foot detections on real Kinect v1 depth",
 }
 """Section name -> heading; a name not listed is its own heading."""
 
