@@ -34,6 +34,13 @@ def test_the_table_pools_frames_and_lists_every_joint() -> None:
     assert "| **all** | 40 | 0.900 | 50.0 |" in text
     # Every joint: its share within 10 cm, its mean distance, its offset pooled over all frames.
     assert all(f"| {j} | 0.90 | 50.0 | 100, 0, -20 |" in text for j in JOINT_NAMES)
+    # A joint the reference lacks (Kinect has no neck of ours) is left out of the pooled figures.
+    for r in rows:
+        r["icp"]["per_joint_mm"] = {**joints, "neck": None}
+        r["icp"]["per_joint_p"] = {**shares, "neck": None}
+    pooled = _pooled(rows, "icp")
+    assert np.isnan(pooled["per_joint_mm"]["neck"]) and pooled["per_joint_mm"]["head"] == 50.0
+    assert "| neck | - | - | - |" in markdown({**out, "overall": {"icp": pooled}}, ["icp"])
     assert "not ground truth" in text
 
 
@@ -42,7 +49,7 @@ def test_offsets_are_read_in_the_body_s_own_axes() -> None:
     reference = rng.normal(0.0, 0.3, (5, len(JOINT_NAMES), 3))
     j = JOINT_NAMES.index
     reference[:, j("pelvis")] = 0.0
-    reference[:, j("neck")] = [0.0, -0.5, 0.0]  # up is the camera's -y
+    reference[:, j("left_shoulder")], reference[:, j("right_shoulder")] = [0.2, -0.5, 0.0], [-0.2, -0.5, 0.0]
     reference[:, j("left_hip")], reference[:, j("right_hip")] = [0.1, 0.0, 0.0], [-0.1, 0.0, 0.0]
     frame = body_frame(reference)
     np.testing.assert_allclose(frame[0], [[0, -1, 0], [1, 0, 0], [0, 0, -1]], atol=1e-12)

@@ -79,10 +79,12 @@ def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerPara
 
 
 def body_frame(joints: np.ndarray) -> np.ndarray:
-    """(T, 16, 3) skeleton -> (T, 3, 3) rows up, left, forward of its body (the subject's own
-    left; forward out of the chest), NaN where the hips or shoulders are missing."""
-    j = {n: joints[:, JOINT_NAMES.index(n)] for n in ("pelvis", "neck", "left_hip", "right_hip")}
-    up = j["neck"] - j["pelvis"]
+    """(T, 16, 3) skeleton -> (T, 3, 3) rows up (pelvis to between the shoulders), left, forward
+    of its body (the subject's own left; forward out of the chest), NaN where a hip or shoulder
+    is missing."""
+    j = {n: joints[:, JOINT_NAMES.index(n)]
+         for n in ("pelvis", "left_shoulder", "right_shoulder", "left_hip", "right_hip")}  # fmt: skip
+    up = 0.5 * (j["left_shoulder"] + j["right_shoulder"]) - j["pelvis"]
     up /= np.linalg.norm(up, axis=1, keepdims=True)
     left = j["left_hip"] - j["right_hip"]
     left -= (left * up).sum(axis=1, keepdims=True) * up
@@ -97,16 +99,21 @@ def body_frame_offsets(estimate: np.ndarray, reference: np.ndarray) -> np.ndarra
     return np.einsum("tab,tjb->tja", body_frame(reference), estimate - reference)
 
 
+def _weighted(values: list[float | None], weights: np.ndarray) -> float:
+    """The weighted mean of the values there are (None: a joint the reference lacks); NaN if none."""
+    v = np.array([np.nan if x is None else x for x in values], float)
+    known = np.isfinite(v)
+    return float((weights[known] * v[known]).sum() / weights[known].sum()) if known.any() else float("nan")
+
+
 def _pooled(rows: list[dict], name: str) -> dict:
     """P@10cm and mean error over every frame of every sequence, and per joint; each joint's mean
     offset from the reference in its body frame (mm)."""
     w = np.array([r["frames"] for r in rows], float)
     p = np.array([r[name]["p_at_10cm"] for r in rows])
     e = np.array([r[name]["mean_error_mm"] for r in rows])
-    joints = {j: float(np.nansum(w * np.array([r[name]["per_joint_mm"][j] for r in rows])) / w.sum())
-              for j in JOINT_NAMES}  # fmt: skip
-    joint_p = {j: float(np.nansum(w * np.array([r[name]["per_joint_p"][j] for r in rows])) / w.sum())
-               for j in JOINT_NAMES}  # fmt: skip
+    joints = {j: _weighted([r[name]["per_joint_mm"][j] for r in rows], w) for j in JOINT_NAMES}
+    joint_p = {j: _weighted([r[name]["per_joint_p"][j] for r in rows], w) for j in JOINT_NAMES}
     total = np.sum([r[name]["offset_sum_m"] for r in rows], axis=0)
     count = np.sum([r[name]["offset_count"] for r in rows], axis=0)
     offsets = 1000.0 * total / np.maximum(count, 1)[:, None]
@@ -138,6 +145,9 @@ def markdown(out: dict, names: list[str]) -> str:
               "| joint | " + " | ".join(f"P@10cm {n} | mean mm {n} | offset up, left, fwd {n}" for n in names)
               + " |", "| --- | " + " | ".join("---: | ---: | ---:" for _ in names) + " |"]  # fmt: skip
     for j in JOINT_NAMES:
+        if not all(np.isfinite(total[n]["per_joint_mm"][j]) for n in names):
+            lines.append(f"| {j} | " + " | ".join("- | - | -" for _ in names) + " |")  # no reference
+            continue
         cells = [f"{total[n]['per_joint_p'][j]:.2f} | {total[n]['per_joint_mm'][j]:.1f} | "
                  + ", ".join(f"{v:.0f}" for v in total[n]["offset_mm"][j]) for n in names]  # fmt: skip
         lines.append(f"| {j} | " + " | ".join(cells) + " |")
