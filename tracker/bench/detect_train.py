@@ -1,6 +1,7 @@
 """Train the head/hand/foot classifier of `tracker.observe.detect` on synthetic recordings.
 
     .venv/bin/python -m tracker.bench.detect_train [--cache DIR] [--motion-dir DIR] [--out DIR]
+        [--kinect N] [--work-width PX]
 
 with no options remakes `tracker/observe/models/detector.yml.gz` and `tracker/observe/models/detector.json`
 byte for byte: the 34 training recordings come from `training_specs()` (fixed clips, windows,
@@ -18,6 +19,12 @@ AGEX extrema, label each extremum by the nearest true part within `detect.PART_R
 leave-clips-out cross-validation (`choose_thresholds`), train the forest on everything, write
 it, and score it on the held-out bundled recordings. None of their clips (`recordings/*.npz`:
 max_131_02, daz_14_07, daz_14_08) is used for training.
+
+Trials (not the shipped model; give `--out`): `--kinect N` adds N recordings of a Kinect v1-like
+structured-light camera (`kinect_specs`: 320x240 and 640x480, half of them person-segmented as
+UTD-MHAD gives it, tracker.bench.structured_light), and `--work-width PX` reduces every training
+frame as the tracker does (tracker.observe.reduce; the tracker's default is 176) before
+preprocessing, so the classifier learns from what it will be shown.
 """
 
 from __future__ import annotations
@@ -35,16 +42,19 @@ import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from dataclasses import asdict, dataclass  # noqa: E402
+from dataclasses import replace as replaced  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tracker.bench.synth import ClipSpec, Scene, SensorModel, generate  # noqa: E402
-from tracker.io.recording import load_recording  # noqa: E402
+from tracker.bench.structured_light import StructuredLight, kinect_depth  # noqa: E402
+from tracker.bench.synth import ClipSpec, Scene, SensorModel, generate, plane_depths  # noqa: E402
+from tracker.io.recording import Recording, load_recording  # noqa: E402
 from tracker.model.shape import BodyShape  # noqa: E402
 from tracker.observe import detect  # noqa: E402
 from tracker.observe.preprocess import PreprocessParams, preprocess  # noqa: E402
+from tracker.observe.reduce import reduced_frame, reduction_factor  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
@@ -54,6 +64,15 @@ SR4000 = SensorModel(fps=10.0)  # 10 frames/s: more distinct poses per rendered 
 KINECT_HALF = SensorModel(
     width=320, height=240, hfov_deg=57.0, vfov_deg=45.0, fps=10.0, noise_m=0.003, supersample=2
 )
+# Rendered clean (no range noise, no mixed pixels, no dropouts) for `StructuredLight` to measure.
+KINECT_V1_CLEAN = SensorModel(width=640, height=480, hfov_deg=57.0, vfov_deg=45.0, fps=10.0, noise_m=0.0,
+                              dropout=0.0, dropout_cos=0.02, max_range_m=8.0, supersample=1,
+                              mixing_gap_m=100.0)  # fmt: skip
+KINECT_V1_QVGA_CLEAN = replaced(KINECT_V1_CLEAN, width=320, height=240, supersample=2)
+# Clips with the most arm movement first: the real Kinect sequences are mostly arm gestures.
+KINECT_CLIPS = ("daz_13_39.bvh", "daz_13_40.bvh", "daz_13_10_first1500.bvh", "daz_05_01.bvh",
+                "max_131_01.bvh", "mb_01_01_playground_jumps_first2000.bvh", "daz_02_01_walk.bvh",
+                "mb_12_03_walk.bvh")  # fmt: skip
 
 # (clip, first second, last second); frame 0 of the cgspeed clips is a T-pose.
 CLIPS: tuple[tuple[str, float, float], ...] = (
@@ -85,30 +104,53 @@ class TrainingSpec:
         return hashlib.sha1(text.encode()).hexdigest()[:12]
 
 
+@dataclass(frozen=True)
+class KinectSpec(TrainingSpec):
+    """A training recording rendered clean and then measured by a structured-light camera
+    (`as_seen`), person-segmented or not."""
+
+    light: StructuredLight = StructuredLight()
+    segmented: bool = False
+
+    def as_seen(self, rec: Recording) -> Recording:
+        """The rendered recording as the structured-light camera gives it (seeded: the same
+        every time)."""
+        rng = np.random.default_rng(self.clip.seed)
+        k = rec.intrinsics
+        background = plane_depths(self.clip.scene, k) if self.segmented else None
+        depth = np.stack([kinect_depth(d * 0.001, k, self.light, rng, background) for d in rec.depth])
+        return replaced(rec, depth=np.round(depth * 1000.0).astype(np.uint16))
+
+
+def _scene(rng: np.random.Generator, near_m: float, far_m: float = 4.3, heading_deg: float = 70.0) -> Scene:
+    """A seeded room, person and camera: the camera aimed at about hip height from near_m-far_m,
+    so the body is mostly in view, as the bundled recordings and a real set-up have it."""
+    shape = BodyShape.for_height(float(rng.uniform(1.55, 1.95))).with_limbs(
+        arm_factor=float(rng.uniform(0.95, 1.06)), leg_factor=float(rng.uniform(0.96, 1.04))
+    )
+    distance = float(rng.uniform(near_m, far_m))
+    height = float(rng.uniform(0.8, 1.4))
+    aim = float(rng.uniform(0.8, 1.1))  # the camera looks at about hip height: whole body in view
+    return Scene(
+        camera_height_m=height,
+        camera_tilt_deg=math.degrees(math.atan2(height - aim, distance)),
+        subject_distance_m=distance,
+        wall_distance_m=distance + float(rng.uniform(0.9, 3.0)),
+        heading_deg=float(rng.uniform(-heading_deg, heading_deg)),
+        subject_shape=shape,
+    )
+
+
 def training_specs() -> list[TrainingSpec]:
     """The fixed list of training recordings: every clip cut into windows of at most WINDOW_S,
     twice with the SR4000 (the second pass shifted by half a frame, another person and room),
-    and a few windows with a 320x240 Kinect-like camera. Scenes come from a seeded generator;
-    the camera is aimed at about hip height from 3-4.3 m (2.4 m for the wider Kinect-like
-    view), so the body is mostly in view, as the bundled recordings and a real set-up have it."""
+    and a few windows with a 320x240 Kinect-like camera. Scenes come from a seeded generator
+    (`_scene`): 3-4.3 m away (2.4 m for the wider Kinect-like view)."""
     rng = np.random.default_rng(20100613)
     specs: list[TrainingSpec] = []
 
     def scene(near_m: float) -> Scene:
-        shape = BodyShape.for_height(float(rng.uniform(1.55, 1.95))).with_limbs(
-            arm_factor=float(rng.uniform(0.95, 1.06)), leg_factor=float(rng.uniform(0.96, 1.04))
-        )
-        distance = float(rng.uniform(near_m, 4.3))
-        height = float(rng.uniform(0.8, 1.4))
-        aim = float(rng.uniform(0.8, 1.1))  # the camera looks at about hip height: whole body in view
-        return Scene(
-            camera_height_m=height,
-            camera_tilt_deg=math.degrees(math.atan2(height - aim, distance)),
-            subject_distance_m=distance,
-            wall_distance_m=distance + float(rng.uniform(0.9, 3.0)),
-            heading_deg=float(rng.uniform(-70.0, 70.0)),
-            subject_shape=shape,
-        )
+        return _scene(rng, near_m)
 
     seed = 1000
     for shift in (0.0, 0.05):
@@ -128,13 +170,36 @@ def training_specs() -> list[TrainingSpec]:
     return specs
 
 
+def kinect_specs(n: int) -> list[KinectSpec]:
+    """`n` windows of WINDOW_S for the structured-light camera, from KINECT_CLIPS in turn: people
+    2-3.4 m away and facing the camera within 45 degrees (as in the real sequences), 320x240
+    and 640x480 in pairs, every other one person-segmented, the projector on either side."""
+    rng = np.random.default_rng(20150927)
+    spans = {clip: (first, last) for clip, first, last in CLIPS}
+    specs = []
+    for i in range(n):
+        clip = KINECT_CLIPS[i % len(KINECT_CLIPS)]
+        first, last = spans[clip]
+        length = min(WINDOW_S, last - first)
+        start = round(float(rng.uniform(first, last - length)), 3)
+        scene = _scene(rng, 2.0, 3.4, 45.0)
+        sensor = KINECT_V1_QVGA_CLEAN if i % 4 < 2 else KINECT_V1_CLEAN
+        light = StructuredLight(projector_right=bool(rng.random() < 0.5))
+        spec = ClipSpec(clip, start, round(length, 3), scene, 5000 + i, amplitude=False)
+        specs.append(KinectSpec(spec, sensor, light, segmented=i % 2 == 0))
+    return specs
+
+
 def recording_features(
-    rec, agex_params: detect.AgexParams
+    rec, agex_params: detect.AgexParams, work_width: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(N, N_FEATURES) features, (N,) labels and (N,) frame indices of every extremum of `rec`."""
+    """(N, N_FEATURES) features, (N,) labels and (N,) frame indices of every extremum of `rec`;
+    with `work_width`, each frame first reduced as the tracker reduces it."""
     feats, labels, frames = [], [], []
     previous = None
     for frame in rec:
+        if work_width is not None:
+            frame = reduced_frame(frame, reduction_factor(frame.intrinsics.width, work_width))
         previous = preprocess(frame, PreprocessParams(), previous)
         result = detect.agex(previous.subject_depth, frame.intrinsics, agex_params, previous.floor_plane)
         if not result.extrema or frame.gt_joints is None:
@@ -229,14 +294,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", help="keep generated training recordings here (default: a temp folder)")
     parser.add_argument("--out", default=str(detect.MODEL_DIR), help="where to write the model")
     parser.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
+    parser.add_argument("--kinect", type=int, default=0, metavar="N",
+                        help="trial: add N structured-light Kinect v1-like recordings")
+    parser.add_argument("--work-width", type=int, metavar="PX",
+                        help="trial: reduce every frame to this width as the tracker does (it uses 176)")
     args = parser.parse_args(argv)
+    trial = [f"--kinect {args.kinect}"] if args.kinect else []
+    if args.work_width:
+        trial.append(f"--work-width {args.work_width}")
+    if trial and Path(args.out).resolve() == detect.MODEL_DIR.resolve():
+        print("a trial (--kinect, --work-width) is not the shipped model: pass --out DIR", file=sys.stderr)
+        return 2
     motion_dir = Path(args.motion_dir)
     if not motion_dir.is_dir():
         print(f"motion folder {motion_dir} not found; pass --motion-dir with the BVH clips", file=sys.stderr)
         return 2
     started = time.perf_counter()
     agex_params = detect.AgexParams()
-    specs = training_specs()
+    specs = training_specs() + kinect_specs(args.kinect)
     clip_names = [c[0] for c in CLIPS]
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(args.cache) if args.cache else Path(tmp)
@@ -246,7 +321,10 @@ def main(argv: list[str] | None = None) -> int:
             path = cache / f"{Path(spec.clip.clip).stem}-{spec.key()}.npz"
             if not path.exists():
                 generate(spec.clip, motion_dir, path, sensor=spec.sensor)
-            f, y, n = recording_features(load_recording(path), agex_params)
+            rec = load_recording(path)
+            if isinstance(spec, KinectSpec):
+                rec = spec.as_seen(rec)
+            f, y, n = recording_features(rec, agex_params, args.work_width)
             feats.append(f)
             labels.append(y)
             groups.append(np.full(len(y), clip_names.index(spec.clip.clip)))
@@ -277,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         "min_score": thresholds,
         "forest": FOREST,
         "training": {
-            "command": "python -m tracker.bench.detect_train",
+            "command": " ".join(["python -m tracker.bench.detect_train", *trial]),
             "recordings": len(specs),
             "extrema": counts,
             "clips": clip_names,
