@@ -131,19 +131,23 @@ def test_the_tables_pool_counts_not_rates() -> None:
     frames_b = [([], _kinect(head=(0.0, 0.0, 2.0)))] * 3
     ways = {"surface": AS_IS, "anchor": AS_IS, "joint": AS_IS}
     rows = [{"sequence": name, "frames": 3 * len(f), "scored": len(f), "detect_ms": 10.0,
-             "scores": {w: {key: scores(f, r) for key in SETS} for w, r in ways.items()}}
+             "scores": {w: {key: scores(f, r) for key in SETS} for w, r in ways.items()},
+             "extrema": {w: scores(f, r) for w, r in ways.items()}}
             for name, f in (("a1_s1_t1", frames_a), ("a2_s1_t1", frames_b))]  # fmt: skip
     overall = {w: {key: _pooled(rows, w, key) for key in SETS} for w in ways}
+    extrema = {w: _pooled(rows, w, None) for w in ways}
     assert overall["surface"]["all"]["head"]["recall"] == 0.25
     assert overall["surface"]["all"]["head"]["precision"] == 1.0
     offsets = {w: {"head": [0.0, -0.07, -0.1], "hand": None, "foot": None} for w in ways}
     out = {"every": 3, "radius_m": 0.1, "min_score": 0.5, "model": "m", "work_width": 176, "rows": rows,
-           "readings": {w: vars(r) for w, r in readings().items()}, "overall": overall, "offset_m": offsets}
+           "readings": {w: vars(r) for w, r in readings().items()}, "overall": overall, "offset_m": offsets,
+           "extrema": extrema}
     text = markdown(out)
     assert "| surface | tracked | 0.250 | 1.000 | 1 / 4 |" in text
     assert "| a1_s1_t1 | 1 | 1.00 / 1.00 |" in text and "| a2_s1_t1 | 3 | 0.00 / nan |" in text
     assert "4 frames scored" in text and "head 5 cm" in text and "8 cm beyond" in text
     assert "- anchor: head (0, -70, -100), hand none" in text
+    assert "- surface: head 0.250, hand nan, foot nan" in text
 
 
 def test_the_command_refuses_what_it_cannot_use_in_one_line(tmp_path: Path,
@@ -166,8 +170,11 @@ def test_a_real_sequence_is_detected_at_the_working_resolution() -> None:
     src = UTD / "Depth" / "a1_s1_t1_depth.mat"
     if not src.is_file():
         pytest.skip(f"no UTD-MHAD sequences at {UTD}")
-    frames, n, seconds = sequence_frames(src, 20, None, TrackerParams())
-    assert len(frames) == math.ceil(n / 20) and seconds > 0
+    frames, candidates, n, seconds = sequence_frames(src, 20, None, TrackerParams())
+    assert len(frames) == len(candidates) == math.ceil(n / 20) and seconds > 0
+    # Every extremum stands for every label; the detections are among them.
+    extrema = {d.position for d in candidates[0][0]}
+    assert len(candidates[0][0]) == 3 * len(extrema) and {d.position for d in frames[0][0]} <= extrema
     detections, kinect = frames[0]
     assert kinect.shape == (20, 3) and 1.5 < kinect[J("head"), 2] < 4.0
     # The detector saw the reduced 160x120 frame: its pixels are within it.

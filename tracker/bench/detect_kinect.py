@@ -62,7 +62,7 @@ from tracker.io.formats.utd_mhad import (
 )
 from tracker.io.recording import Frame, Intrinsics
 from tracker.model.body import BodyModel
-from tracker.observe.detect import LABELS, Detection, Detector, detect_frame
+from tracker.observe.detect import LABELS, Detection, Detector, agex, detect_frame, load_detector
 from tracker.observe.preprocess import preprocess
 from tracker.observe.reduce import reduced_frame, reduction_factor
 from tracker.params import TrackerParams
@@ -189,16 +189,20 @@ def _rates(counts: dict) -> dict:
     return {**counts, "recall": recall, "precision": precision}
 
 
-def _pooled(rows: list[dict], reading: str, key: str) -> dict:
-    """Counts of every row's scores in `reading` for detection set `key` summed, with their rates."""
-    return {label: _rates({c: sum(r["scores"][reading][key][label][c] for r in rows) for c in COUNTS})
-            for label in LABELS}  # fmt: skip
+def _pooled(rows: list[dict], reading: str, key: str | None) -> dict:
+    """Counts of every row's scores in `reading` for detection set `key` (None: of the extrema)
+    summed, with their rates."""
+    got = [r["scores"][reading][key] if key else r["extrema"][reading] for r in rows]
+    return {label: _rates({c: sum(g[label][c] for g in got) for c in COUNTS}) for label in LABELS}
 
 
 def sequence_frames(depth_path: Path, every: int, model: Detector | None,
-                    params: TrackerParams) -> tuple[list[ScoredFrame], int, float]:
+                    params: TrackerParams) -> tuple[list[ScoredFrame], list[ScoredFrame], int, float]:
     """Detections and Kinect joints of every `every`-th frame of one sequence, the frames seen as
-    the tracker sees them; also the sequence's frame count and the mean seconds per detection."""
+    the tracker sees them; the same frames with every geodesic extremum as a detection of every
+    label (their recall is the most a classifier of these extrema could reach); the sequence's
+    frame count and the mean seconds per detection."""
+    model = model or load_detector()
     depth = read_depth(depth_path)
     skeleton = skeleton_path(depth_path)
     if skeleton is None:
@@ -207,6 +211,7 @@ def sequence_frames(depth_path: Path, every: int, model: Detector | None,
     k = Intrinsics(FOCAL_PX, FOCAL_PX, CX, CY, WIDTH, HEIGHT)
     factor = reduction_factor(k.width, params.work_width)
     out: list[ScoredFrame] = []
+    candidates: list[ScoredFrame] = []
     previous, seconds = None, 0.0
     for i in range(len(depth)):
         frame = reduced_frame(Frame(i, depth[i].astype(np.float32) * np.float32(0.001), k, i / FPS), factor)
@@ -217,7 +222,11 @@ def sequence_frames(depth_path: Path, every: int, model: Detector | None,
         detections = detect_frame(frame, previous, model)
         seconds += time.perf_counter() - started
         out.append((detections, joints[i]))
-    return out, len(depth), seconds / max(len(out), 1)
+        found = agex(previous.subject_depth, frame.intrinsics, model.agex_params, previous.floor_plane)
+        candidates.append(([Detection(label, tuple(float(v) for v in e.position), 1.0, e.pixel,
+                                      e.orientation, e.geodesic_m)
+                            for e in found.extrema for label in LABELS], joints[i]))  # fmt: skip
+    return out, candidates, len(depth), seconds / max(len(out), 1)
 
 
 def run_detect_kinect_bench(folder: Path, out_dir: Path, every: int = 3, names: list[str] | None = None,
@@ -233,12 +242,13 @@ def run_detect_kinect_bench(folder: Path, out_dir: Path, every: int = 3, names: 
     ways = readings()
     rows, everything, started = [], [], time.perf_counter()
     for path in paths:
-        frames, n, per_frame = sequence_frames(path, every, model, params)
+        frames, candidates, n, per_frame = sequence_frames(path, every, model, params)
         everything += frames
         row = {"sequence": path.stem.removesuffix("_depth"), "frames": n, "scored": len(frames),
                "detect_ms": 1000.0 * per_frame,
                "scores": {name: {key: scores(frames, reading, min_score=cut[key]) for key in SETS}
-                          for name, reading in ways.items()}}  # fmt: skip
+                          for name, reading in ways.items()},
+               "extrema": {name: scores(candidates, reading) for name, reading in ways.items()}}  # fmt: skip
         rows.append(row)
         tracked = row["scores"]["surface"]["tracked"]
         print(f"{row['sequence']:<10} {len(frames):3d} frames  " + "  ".join(
@@ -249,6 +259,7 @@ def run_detect_kinect_bench(folder: Path, out_dir: Path, every: int = 3, names: 
            "model": str(model_path) if model_path is not None else "tracker/observe/models/detector.yml.gz",
            "work_width": params.work_width, "rows": rows,
            "overall": {name: {key: _pooled(rows, name, key) for key in SETS} for name in ways},
+           "extrema": {name: _pooled(rows, name, None) for name in ways},
            "offset_m": {name: median_offsets(everything, r, cut["tracked"]) for name, r in ways.items()}}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "detect_kinect.json").write_text(json.dumps(out, indent=2))
@@ -309,6 +320,11 @@ def markdown(out: dict) -> str:
               "the camera):", ""]  # fmt: skip
     lines += [f"- {name}: " + ", ".join(f"{label} {_mm(v)}" for label, v in by_label.items())
               for name, by_label in out["offset_m"].items()]
+    lines += ["", "Recall of the geodesic extrema themselves (a place with any extremum within "
+              f"{radius}, whatever the", "classifier says: the most a classifier of these extrema could "
+              "reach):", ""]
+    lines += [f"- {name}: " + ", ".join(f"{label} {by_label[label]['recall']:.3f}" for label in LABELS)
+              for name, by_label in out["extrema"].items()]
     lines += ["", "Per sequence, recall / precision of the tracked detections:", "",
               "| sequence | frames | " + " | ".join(f"{label} surface" for label in LABELS) + " | "
               + " | ".join(f"{label} anchor" for label in LABELS) + " |",
