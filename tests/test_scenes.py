@@ -35,10 +35,12 @@ from tracker.track import track_recording
 # No limb restarts at the starts (tests/test_limb_poses.py covers them): the swaying subject's
 # limbs are found without, and the two starts of each asserted scene cost half as much.
 FAST = {"init": {"fit_body": False, "limb_restarts": 0}, "search": {"max_passes": 1, "max_hypotheses": 600}}
-# The scenes whose scores are not asserted: a smaller budget (the start's climbs too), no recovery.
+# The scenes whose scores are not asserted: the ICP solver (so both methods go through the scenes),
+# a smaller budget (the start's searches too), no recovery.
 LIGHT = {"init": {"fit_body": False, "limb_restarts": 0}, "render_processes": 1,
          "likelihood": {"downsample": 2, "mesh_faces": 1000},
-         "search": {"max_passes": 1, "max_hypotheses": 250, "local_budget": 1.0, "recover_px": 0}}
+         "search": {"method": "icp", "max_passes": 1, "max_hypotheses": 250, "local_budget": 1.0,
+                    "recover_px": 0}}  # fmt: skip
 FRAMES = {"walk_out": 14, "frame_gap": 10, "seated": 6}  # long enough for their events; the others 2
 ACCURATE = ("walk_out", "frame_gap")  # the scenes whose scores are asserted get the larger budget
 PELVIS = JOINT_NAMES.index("pelvis")

@@ -146,7 +146,8 @@ def leaving(tmp_path_factory: pytest.TempPathFactory, model, renderer) -> tuple[
     path = folder / "leaving.npz"
     gt = make_leaving_recording(path, model, renderer)
     params = folder / "p.json"
-    params.write_text(fast_params().to_json())
+    # The solver: these tests are of what a track holds, not of the search, and it is quicker.
+    params.write_text(fast_params().replace_path("search.method", "icp").to_json())
     out = folder / "result.npz"
     p = run_cli("track", str(path), "--out", str(out), "--params", str(params), "--quiet")
     assert p.returncode == 0, p.stderr
