@@ -2,10 +2,17 @@
 
 Each field of TrackerParams becomes one control, in folders that follow the tree: a slider where
 the field has a range (labelled with its unit, its help text as the hint), a checkbox for a flag,
-a dropdown for choices, a number box for PreprocessParams' numbers (they carry no metadata) and a
-vector for its 3-vectors. A change goes through `TrackerParams.replace_path`, so the tree's own
-checks decide what is valid; a refused value is put back and the reason shown under the controls
-and as a notification to whoever typed it.
+a dropdown for choices, a number box for PreprocessParams' numbers (they carry no metadata; their
+step is a hundredth of the default's order, so 4.5 m or 0.4 m can be typed) and a vector for its
+3-vectors. A change goes through `TrackerParams.replace_path`, so the tree's own checks decide what
+is valid.
+
+What a person types into a browser is judged once the typing pauses (`COMMIT_PAUSE_S`), not per
+keystroke: the page sends every keystroke, and "5" of a "500" meant for a slider from 100 would
+be refused and the box reset under the typist's fingers. A refused typed value stays in its box,
+the control's label is marked and its hint says why, besides the message under the controls and
+a notification. A value set from the server's side (code, tests) is judged at once and, if
+refused, put back.
 """
 
 from __future__ import annotations
@@ -54,6 +61,17 @@ def value_at(params: TrackerParams, path: str) -> Any:
     return node
 
 
+COMMIT_PAUSE_S = 0.8  # a typed value is judged once no keystroke came for this long
+REFUSED_MARK = "⚠ "
+
+
+def number_step(default: float) -> float:
+    """A number box's step: a hundredth of the default's order of magnitude (0.01 for 1-10)."""
+    if default == 0:
+        return 0.01
+    return 10.0 ** (math.floor(math.log10(abs(default))) - 2)
+
+
 def slider_step(lo: float, hi: float, default: float, integer: bool) -> float:
     """A round step that gives a few hundred positions and still hits the default exactly."""
     if integer:
@@ -72,6 +90,9 @@ class ParamControls:
         self._get, self._apply, self._save_dir = get, apply, save_dir
         self._lock = threading.RLock()
         self.controls: dict[str, viser.GuiInputHandle] = {}
+        self._typed: set[str] = set()  # controls whose values are typed: judged after a pause
+        self._timers: dict[str, threading.Timer] = {}
+        self._marked: dict[str, tuple[str, str | None]] = {}  # refused: the label and hint before
         gui = server.gui
         with gui.add_folder("Parameters", expand_by_default=False):
             self.message = gui.add_markdown("")
@@ -92,6 +113,8 @@ class ParamControls:
                         handle = self._add(gui, leaf, value_at(params, leaf.path))
                         if handle is not None:
                             self.controls[leaf.path] = handle
+                            if not isinstance(handle, (viser.GuiCheckboxHandle, viser.GuiDropdownHandle)):
+                                self._typed.add(leaf.path)
                             handle.on_update(self._on_change(leaf.path))
         self.reset_button.on_click(lambda _: self.load(TrackerParams(), "defaults"))
         self.save_button.on_click(self._save)
@@ -118,8 +141,8 @@ class ParamControls:
             if lo is not None and hi is not None:
                 return gui.add_slider(label, min=lo, max=hi, step=slider_step(lo, hi, value, integer),
                                       initial_value=value, hint=hint)  # fmt: skip
-            return gui.add_number(label, value, min=0 if value >= 0 else None, step=1 if integer else None,
-                                  hint=hint)  # fmt: skip
+            return gui.add_number(label, value, min=0 if value >= 0 else None,
+                                  step=1 if integer else number_step(value), hint=hint)  # fmt: skip
         if isinstance(value, tuple) and len(value) == 3:
             return gui.add_vector3(label, value, hint=hint)
         if leaf.hint is str:
@@ -130,22 +153,55 @@ class ParamControls:
 
     def _on_change(self, path: str) -> Callable[[viser.GuiEvent], None]:
         def changed(event: viser.GuiEvent) -> None:
-            handle = self.controls[path]
-            with self._lock:  # two controls changed at once must not drop one of the changes
-                params = self._get()
-                current = value_at(params, path)
-                if handle.value == current:
-                    return  # our own write-back, or nothing new
-                try:
-                    new = params.replace_path(path, handle.value)
-                except (ValueError, KeyError, TypeError) as exc:
-                    self.refuse(f"`{path}` = {handle.value!r} refused: {exc}", event.client)
-                    handle.value = current
-                    return
-                self.message.content = ""
-                self._apply(new)
+            if event.client is None or path not in self._typed:  # set by code, or a click
+                self._judge(path, event.client, typed=False)
+                return
+            with self._lock:  # each keystroke starts the pause again; the last value is judged
+                waiting = self._timers.pop(path, None)
+                if waiting is not None:
+                    waiting.cancel()
+                timer = threading.Timer(COMMIT_PAUSE_S, self._judge, args=(path, event.client, True))
+                timer.daemon = True
+                self._timers[path] = timer
+                timer.start()
 
         return changed
+
+    def _judge(self, path: str, client: viser.ClientHandle | None, typed: bool) -> None:
+        """Apply the control's value, or refuse it: a typed one stays in view with its control
+        marked, one set from the server's side is put back."""
+        handle = self.controls[path]
+        with self._lock:  # two controls changed at once must not drop one of the changes
+            self._timers.pop(path, None)
+            params = self._get()
+            current = value_at(params, path)
+            if handle.value == current:
+                self._unmark(path)
+                return  # our own write-back, or nothing new
+            try:
+                new = params.replace_path(path, handle.value)
+            except (ValueError, KeyError, TypeError) as exc:
+                self.refuse(f"`{path}` = {handle.value!r} refused: {exc}", client)
+                if typed:
+                    self._mark(path, f"refused: {exc}")
+                else:
+                    handle.value = current
+                return
+            self._unmark(path)
+            self.message.content = ""
+            self._apply(new)
+
+    def _mark(self, path: str, reason: str) -> None:
+        handle = self.controls[path]
+        if path not in self._marked:
+            self._marked[path] = (handle.label, handle.hint)
+        handle.label = REFUSED_MARK + self._marked[path][0]
+        handle.hint = reason
+
+    def _unmark(self, path: str) -> None:
+        if path in self._marked:
+            handle = self.controls[path]
+            handle.label, handle.hint = self._marked.pop(path)
 
     def refuse(self, text: str, client: viser.ClientHandle | None) -> None:
         """Show why a value was not taken, under the controls and to the client that sent it."""
@@ -157,6 +213,7 @@ class ParamControls:
         """Set every control to `params` (already applied, so the callbacks see no change)."""
         for path, handle in self.controls.items():
             handle.value = value_at(params, path)
+            self._unmark(path)
 
     def load(self, params: TrackerParams, source: str) -> None:
         """Apply a whole parameter set (defaults or a file) and show it."""

@@ -229,3 +229,47 @@ def test_screenshot_shows_the_body(page, live, tmp_path: Path) -> None:
     assert body.mean() > 0.005, "the body mesh changes less than 0.5% of the 3-D view"
     rows, _ = np.nonzero(body)
     assert rows.max() - rows.min() > 100  # a person's height, not a speck
+
+
+def type_into(page, label: str, text: str):
+    """Type into the number box of the control labelled `label` (a slider's box or a number
+    box), key by key as a person does; returns the box."""
+    target = page.locator("label", has_text=label).first.get_attribute("for")
+    box = page.locator(f"[id='{target}']")
+    if box.evaluate("e => e.tagName") != "INPUT":  # a slider: its box sits beside it
+        box = box.locator("xpath=..").locator("input.mantine-NumberInput-input")
+    box.focus()
+    box.press("Control+a")
+    box.type(text, delay=30)
+    return box
+
+
+def show_folder(page, title: str, inside: str) -> None:
+    """Open a folder unless what it holds is in view already (a click would fold it)."""
+    if not page.get_by_text(inside, exact=True).first.is_visible():
+        open_folder(page, title)
+
+
+def test_typed_values_are_judged_once_complete(page, live) -> None:
+    debugger, _ = live
+    session, gui = debugger.session, debugger.params_gui
+    before = session.params
+    try:
+        show_folder(page, "Parameters", "Reset to defaults")
+        show_folder(page, "search", "max_hypotheses")
+        show_folder(page, "preprocess", "max_range_m")
+        # "3" of "3000" would be below the slider's 100: only the finished number is judged.
+        type_into(page, "max_hypotheses", "3000")
+        assert wait_until(lambda: session.params.search.max_hypotheses == 3000, 30)
+        assert "refused" not in gui.message.content
+        # A number box takes the decimals typed (its step is not the default's whole metres).
+        type_into(page, "max_range_m", "4.5")
+        assert wait_until(lambda: session.params.preprocess.max_range_m == 4.5, 30)
+        # A refused value stays where it was typed, its control marked with the reason.
+        box = type_into(page, "min_range_m", "6")
+        page.get_by_text("⚠ min_range_m", exact=False).first.wait_for()
+        assert box.input_value() == "6"
+        assert session.params.preprocess.min_range_m == before.preprocess.min_range_m
+        assert "min_range_m < max_range_m" in gui.controls["preprocess.min_range_m"].hint
+    finally:
+        gui.load(before, "the test's start")
