@@ -56,8 +56,12 @@ def test_the_projector_shadows_the_wall_beside_a_nearer_surface_on_its_far_side(
 
 def test_edges_and_segmentation() -> None:
     depth = _box_on_wall()
-    edges = edge_pixels(depth, 0.05)
+    edges = edge_pixels(depth, EXACT)
     assert edges[120, 149] and edges[120, 150] and not edges[120, 160] and not edges[10, 10]
+    # A floor seen at a grazing angle changes depth fast but disparity evenly: no edge.
+    rows = np.arange(240, dtype=float)[:, None] - 119.5
+    floor = np.where(rows > 5, 1.1 * K.fy / np.maximum(rows, 1e-9), 0.0) * np.ones((1, 320))
+    assert not edge_pixels(floor, EXACT)[130:239].any()
     background = np.full_like(depth, 4.0)
     out = kinect_depth(depth, K, EXACT, np.random.default_rng(1), background)
     assert (out[100:140, 150:170] > 1.9).all() and (out[100:140, 150:170] < 2.1).all()

@@ -10,8 +10,9 @@ has not seen:
   resolution, after a little disparity noise;
 - projector shadows: a surface beside a nearer one, on the side away from the projector, gets no
   pattern and so no depth;
-- edges: the matching window straddles a depth step, so pixels there lose their depth at random
-  and silhouettes come out ragged;
+- edges: the matching window straddles a depth step (a step in disparity: a slanted floor or
+  wall is none, its disparity changes evenly), so pixels there lose their depth at random and
+  silhouettes come out ragged;
 - optionally person-segmented as the Kinect SDK's player mask gives it (UTD-MHAD): only pixels
   in front of the room's floor and wall keep their depth.
 """
@@ -37,7 +38,7 @@ class StructuredLight:
     noise_px: float = 0.05
     projector_right: bool = True  # shadows fall on the left of nearer surfaces
     shadow_tolerance_px: float = 0.3
-    edge_jump_m: float = 0.05  # a 3x3 neighbourhood spanning more than this is an edge
+    edge_jump_px: float = 1.0  # a 3x3 neighbourhood spanning more disparity than this is an edge
     edge_loss: float = 0.4  # share of edge pixels that lose their depth
     dropout: float = 0.003
     max_range_m: float = 6.0
@@ -67,12 +68,14 @@ def quantised(depth: np.ndarray, light: StructuredLight, rng: np.random.Generato
     return np.where(valid, fb / steps, 0.0)
 
 
-def edge_pixels(depth: np.ndarray, jump_m: float) -> np.ndarray:
-    """(H, W) bool: valid pixels whose 3x3 neighbourhood (holes counting as far) spans more than
-    `jump_m` in depth."""
-    far = np.where(depth > 0, depth, np.float32(1e3)).astype(np.float32)
+def edge_pixels(depth: np.ndarray, light: StructuredLight) -> np.ndarray:
+    """(H, W) bool: valid pixels whose 3x3 neighbourhood (holes counting as infinitely far) spans
+    more than `edge_jump_px` of disparity."""
+    valid = depth > 0
+    disparity = np.where(valid, light.focal_px * light.baseline_m / np.where(valid, depth, 1.0), 0.0)
+    disparity = disparity.astype(np.float32)
     kernel = np.ones((3, 3), np.uint8)
-    return (depth > 0) & (cv2.dilate(far, kernel) - cv2.erode(far, kernel) > jump_m)
+    return valid & (cv2.dilate(disparity, kernel) - cv2.erode(disparity, kernel) > light.edge_jump_px)
 
 
 def kinect_depth(depth: np.ndarray, k: Intrinsics, light: StructuredLight, rng: np.random.Generator,
@@ -83,7 +86,7 @@ def kinect_depth(depth: np.ndarray, k: Intrinsics, light: StructuredLight, rng: 
     depth = np.asarray(depth, np.float64)
     out = np.where(depth > light.max_range_m, 0.0, depth)
     lost = projector_shadow(out, k, light)
-    lost |= edge_pixels(out, light.edge_jump_m) & (rng.random(out.shape) < light.edge_loss)
+    lost |= edge_pixels(out, light) & (rng.random(out.shape) < light.edge_loss)
     lost |= rng.random(out.shape) < light.dropout
     if background is not None:
         lost |= (background > 0) & (out > background - 0.05)
