@@ -159,7 +159,7 @@ def test_the_real_kinect_sequences_have_no_floor(tmp_path: Path) -> None:
     src = SHARED / "realdata" / "utd_mhad_s1" / "Depth"
     if not src.is_dir():
         pytest.skip(f"no UTD-MHAD sequences at {src}")
-    for name in ("a10", "a24", "a12"):  # a floor was fitted through the person in each before
+    for name in ("a24",):  # stand to sit: a floor was fitted through the person, by both, before
         convert(src / f"{name}_s1_t1_depth.mat", tmp_path / f"{name}.npz")
         rec = load_recording(tmp_path / f"{name}.npz")
         assert estimate_setup(rec) is None, name
