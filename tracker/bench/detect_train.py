@@ -1,7 +1,7 @@
 """Train the head/hand/foot classifier of `tracker.observe.detect` on synthetic recordings.
 
     .venv/bin/python -m tracker.bench.detect_train [--cache DIR] [--motion-dir DIR] [--out DIR]
-        [--kinect N] [--work-width PX]
+        [--kinect N] [--work-width PX] [--agex-points N]
 
 with no options remakes `tracker/observe/models/detector.yml.gz` and `tracker/observe/models/detector.json`
 byte for byte: the 34 training recordings come from `training_specs()` (fixed clips, windows,
@@ -24,7 +24,8 @@ Trials (not the shipped model; give `--out`): `--kinect N` adds N recordings of 
 structured-light camera (`kinect_specs`: 320x240 and 640x480, half of them person-segmented as
 UTD-MHAD gives it, tracker.bench.structured_light), and `--work-width PX` reduces every training
 frame as the tracker does (tracker.observe.reduce; the tracker's default is 176) before
-preprocessing, so the classifier learns from what it will be shown.
+preprocessing, so the classifier learns from what it will be shown, and `--agex-points N` looks
+for N geodesic extrema a frame instead of `AgexParams.n_points` (the model carries it).
 """
 
 from __future__ import annotations
@@ -298,12 +299,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="trial: add N structured-light Kinect v1-like recordings")
     parser.add_argument("--work-width", type=int, metavar="PX",
                         help="trial: reduce every frame to this width as the tracker does (it uses 176)")
+    parser.add_argument("--agex-points", type=int, metavar="N", help="trial: N geodesic extrema a frame")
     args = parser.parse_args(argv)
     trial = [f"--kinect {args.kinect}"] if args.kinect else []
     if args.work_width:
         trial.append(f"--work-width {args.work_width}")
+    if args.agex_points:
+        trial.append(f"--agex-points {args.agex_points}")
     if trial and Path(args.out).resolve() == detect.MODEL_DIR.resolve():
-        print("a trial (--kinect, --work-width) is not the shipped model: pass --out DIR", file=sys.stderr)
+        print("a trial (--kinect, --work-width, --agex-points) is not the shipped model: pass --out DIR",
+              file=sys.stderr)
         return 2
     motion_dir = Path(args.motion_dir)
     if not motion_dir.is_dir():
@@ -311,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     started = time.perf_counter()
     agex_params = detect.AgexParams()
+    if args.agex_points:
+        agex_params = replaced(agex_params, n_points=args.agex_points)
     specs = training_specs() + kinect_specs(args.kinect)
     clip_names = [c[0] for c in CLIPS]
     with tempfile.TemporaryDirectory() as tmp:
