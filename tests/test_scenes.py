@@ -61,10 +61,19 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Recording]
     return out
 
 
+# Which method tracks each asserted scene: leaving the view and coming back with the solver, the
+# 0.7 m jump (lost, then found by a fresh start) with the hill climb.
+METHOD = {"walk_out": "icp", "frame_gap": "climb"}
+
+
 @pytest.fixture(scope="module")
 def tracked(recordings: dict[str, Recording]) -> dict[str, TrackResult]:
-    return {name: track_recording(rec, TrackerParams.from_dict(FAST if name in ACCURATE else LIGHT))
-            for name, rec in recordings.items()}  # fmt: skip
+    def params(name: str) -> TrackerParams:
+        if name not in ACCURATE:
+            return TrackerParams.from_dict(LIGHT)
+        return TrackerParams.from_dict(FAST).replace_path("search.method", METHOD[name])
+
+    return {name: track_recording(rec, params(name)) for name, rec in recordings.items()}
 
 
 # --- the scenes themselves -----------------------------------------------------------------
