@@ -155,6 +155,17 @@ def test_detect_recording_writes_the_contract_form(detector) -> None:
         assert sum(d["label"] == "head" for d in frame) <= 1
 
 
+def test_a_larger_camera_is_detected_as_tracking_sees_it(detector) -> None:
+    rec = load_recording(RECORDINGS / "walk.npz")
+    frames = [rec.frame(i) for i in range(2)]
+    k = frames[0].intrinsics
+    double = Intrinsics(2 * k.fx, 2 * k.fy, 2 * k.cx + 0.5, 2 * k.cy + 0.5, 2 * k.width, 2 * k.height)
+    big = [Frame(f.index, np.repeat(np.repeat(f.depth, 2, axis=0), 2, axis=1), double, f.time)
+           for f in frames]
+    # Reduced to the working resolution, each pixel repeated twice over gives the native frame back.
+    assert detect.detect_recording(big, detector, work_width=176) == detect.detect_recording(frames, detector)
+
+
 def test_part_segments_and_labels_follow_the_joints() -> None:
     gt = np.full((len(JOINT_NAMES), 3), np.nan)
     j = {n: i for i, n in enumerate(JOINT_NAMES)}

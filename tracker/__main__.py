@@ -210,13 +210,14 @@ def _cmd_export(args: argparse.Namespace) -> None:
 def _cmd_detect(args: argparse.Namespace) -> None:
     from tracker.io.recording import load_recording
     from tracker.observe.detect import DetectorError, detect_recording, load_detector
+    from tracker.params import TrackerParams
 
     rec = load_recording(args.recording)
     try:
         model = load_detector()
     except DetectorError as exc:
         raise UserError(str(exc)) from None
-    out = detect_recording(rec, model)
+    out = detect_recording(rec, model, work_width=TrackerParams().work_width)  # as tracking sees them
     if args.json:
         print(json.dumps(out))
         return

@@ -44,6 +44,7 @@ import numpy as np
 from tracker.io.recording import JOINT_NAMES, Frame, Intrinsics, Recording
 from tracker.observe.geodesic import NO_PREDECESSOR, components, spread_from
 from tracker.observe.preprocess import Preprocessed, PreprocessParams, preprocess
+from tracker.observe.reduce import reduced_frame, reduction_factor
 
 LABELS: tuple[str, ...] = ("head", "hand", "foot")
 """The labels a detection can carry (shared/CONTRACT.md, `detect`)."""
@@ -469,12 +470,18 @@ def detect_recording(
     rec: Recording | Iterable[Frame],
     model: Detector | None = None,
     params: PreprocessParams | None = None,
+    work_width: int | None = None,
 ) -> dict[str, Any]:
-    """Every frame's detections in the contract's JSON form: {"frames": [[{...}, ...], ...]}."""
+    """Every frame's detections in the contract's JSON form: {"frames": [[{...}, ...], ...]}.
+
+    With `work_width`, frames wider than it are reduced first as the tracker reduces them
+    (tracker.observe.reduce), so that these are the detections tracking sees."""
     model = model or load_detector()
     params = params or PreprocessParams()
     frames, previous = [], None
     for frame in rec:
+        if work_width is not None:
+            frame = reduced_frame(frame, reduction_factor(frame.intrinsics.width, work_width))
         previous = preprocess(frame, params, previous)
         frames.append([d.as_json() for d in model.detect(frame, previous)])
     return {"frames": frames}
