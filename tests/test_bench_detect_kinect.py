@@ -23,8 +23,10 @@ from tracker.bench.detect_kinect import (
     references,
     scores,
     sequence_frames,
+    skeleton_lag,
 )
 from tracker.io.formats.utd_mhad import KINECT_JOINTS
+from tracker.io.recording import Intrinsics
 from tracker.observe.detect import LABELS, Detection
 from tracker.params import TrackerParams
 
@@ -130,7 +132,7 @@ def test_the_tables_pool_counts_not_rates() -> None:
     frames_a = [([_det("head", (0.0, 0.0, 2.0))], _kinect(head=(0.0, 0.0, 2.0)))]
     frames_b = [([], _kinect(head=(0.0, 0.0, 2.0)))] * 3
     ways = {"surface": AS_IS, "anchor": AS_IS, "joint": AS_IS}
-    rows = [{"sequence": name, "frames": 3 * len(f), "scored": len(f), "detect_ms": 10.0,
+    rows = [{"sequence": name, "frames": 3 * len(f), "scored": len(f), "lag": 2, "detect_ms": 10.0,
              "scores": {w: {key: scores(f, r) for key in SETS} for w, r in ways.items()},
              "extrema": {w: scores(f, r) for w, r in ways.items()}}
             for name, f in (("a1_s1_t1", frames_a), ("a2_s1_t1", frames_b))]  # fmt: skip
@@ -140,11 +142,12 @@ def test_the_tables_pool_counts_not_rates() -> None:
     assert overall["surface"]["all"]["head"]["precision"] == 1.0
     offsets = {w: {"head": [0.0, -0.07, -0.1], "hand": None, "foot": None} for w in ways}
     out = {"every": 3, "radius_m": 0.1, "min_score": 0.5, "model": "m", "work_width": 176, "rows": rows,
-           "readings": {w: vars(r) for w, r in readings().items()}, "overall": overall, "offset_m": offsets,
-           "extrema": extrema}
+           "lag": None, "readings": {w: vars(r) for w, r in readings().items()}, "overall": overall,
+           "offset_m": offsets, "extrema": extrema}
     text = markdown(out)
     assert "| surface | tracked | 0.250 | 1.000 | 1 / 4 |" in text
-    assert "| a1_s1_t1 | 1 | 1.00 / 1.00 |" in text and "| a2_s1_t1 | 3 | 0.00 / nan |" in text
+    assert "| a1_s1_t1 | 1 | 2 | 1.00 / 1.00 |" in text and "| a2_s1_t1 | 3 | 2 | 0.00 / nan |" in text
+    assert "skeleton frame i - lag" in text and "lag 1 in every" in markdown({**out, "lag": 1})
     assert "4 frames scored" in text and "head 5 cm" in text and "8 cm beyond" in text
     assert "- anchor: head (0, -70, -100), hand none" in text
     assert "- surface: head 0.250, hand nan, foot nan" in text
@@ -157,21 +160,24 @@ def test_the_command_refuses_what_it_cannot_use_in_one_line(tmp_path: Path,
     (tmp_path / "Depth").mkdir()
     assert main(["detect-kinect", "--kinect-dir", str(tmp_path), *out]) == 2  # no sequences in it
     assert main(["detect-kinect", "--kinect-dir", str(tmp_path), "--every", "0", *out]) == 2
+    assert main(["detect-kinect", "--kinect-dir", str(tmp_path), "--skeleton-lag", "-1", *out]) == 2
     (tmp_path / "Depth" / "a1_s1_t1_depth.mat").write_bytes(b"")
     model = ["--model", str(tmp_path / "m.yml.gz")]
     assert main(["detect-kinect", "--kinect-dir", str(tmp_path), *model, *out]) == 2
     (tmp_path / "m.yml.gz").write_bytes(b"")  # no m.json beside it
     assert main(["detect-kinect", "--kinect-dir", str(tmp_path), *model, *out]) == 2
     errors = capsys.readouterr().err.splitlines()
-    assert len(errors) == 5 and all(e.startswith("error: ") for e in errors), errors
+    assert len(errors) == 6 and all(e.startswith("error: ") for e in errors), errors
 
 
 def test_a_real_sequence_is_detected_at_the_working_resolution() -> None:
     src = UTD / "Depth" / "a1_s1_t1_depth.mat"
     if not src.is_file():
         pytest.skip(f"no UTD-MHAD sequences at {UTD}")
-    frames, candidates, n, seconds = sequence_frames(src, 20, None, TrackerParams())
-    assert len(frames) == len(candidates) == math.ceil(n / 20) and seconds > 0
+    run = sequence_frames(src, 20, None, TrackerParams(), lag=0)
+    frames, candidates = run.frames, run.candidates
+    assert len(frames) == len(candidates) == math.ceil(run.n_frames / 20) and run.detect_s > 0
+    assert run.lag == 0 and sequence_frames(src, 20, None, TrackerParams()).lag in (1, 2)
     # Every extremum stands for every label; the detections are among them.
     extrema = {d.position for d in candidates[0][0]}
     assert len(candidates[0][0]) == 3 * len(extrema) and {d.position for d in frames[0][0]} <= extrema
@@ -179,3 +185,20 @@ def test_a_real_sequence_is_detected_at_the_working_resolution() -> None:
     assert kinect.shape == (20, 3) and 1.5 < kinect[J("head"), 2] < 4.0
     # The detector saw the reduced 160x120 frame: its pixels are within it.
     assert detections and all(0 <= d.pixel[0] < 160 and 0 <= d.pixel[1] < 120 for d in detections)
+
+
+def test_the_skeleton_s_lag_is_found_from_the_arm_joints_on_the_person() -> None:
+    # A hand 20 cm wide sweeping 5 cm a frame across the image at 2.5 m; the skeleton's hand
+    # joints run two frames ahead of it, its other joints stand still.
+    k = Intrinsics(285.6, 285.6, 159.0, 120.0, 320, 240)
+    n = 20
+    depth = np.zeros((n, 240, 320), np.uint16)
+    kinect = np.full((n, len(KINECT_JOINTS), 3), np.nan)
+    for i in range(n):
+        x = -0.5 + 0.05 * i
+        u = int(round(k.fx * x / 2.5 + k.cx))
+        depth[i, 100:140, u - 11:u + 12] = 2500
+        for name in ("left_hand", "right_hand", "left_wrist", "right_wrist"):
+            kinect[max(i - 2, 0), J(name)] = (x, 0.0, 2.5)
+    assert skeleton_lag(depth, kinect, k) == 2
+    assert skeleton_lag(depth[2:], kinect[:-2], k) == 0

@@ -127,12 +127,14 @@ def _cmd_bench(args: argparse.Namespace) -> None:
             raise UserError(f"no UTD-MHAD Depth folder under {folder}; pass --kinect-dir")
         if args.every < 1:
             raise UserError(f"--every {args.every}: give a whole number of at least 1")
+        if args.skeleton_lag is not None and args.skeleton_lag < 0:
+            raise UserError(f"--skeleton-lag {args.skeleton_lag}: give a whole number of at least 0")
         model = Path(args.model) if args.model else None
         if model is not None and not model.is_file():
             raise UserError(f"--model {model}: no such file (a detector.yml.gz with its .json beside it)")
         try:
             result = run_detect_kinect_bench(folder, out_dir / "detect_kinect", args.every, args.clip, model,
-                                             docs=docs)
+                                             docs=docs, lag=args.skeleton_lag)
         except (DetectorError, FileNotFoundError) as exc:
             raise UserError(str(exc)) from None
     elif args.what == "speed":
@@ -199,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="kinect, detect-kinect: the UTD-MHAD folder (Depth/, Skeleton/)")
     options.add_argument("--every", type=int, default=3, metavar="N",
                          help="detect-kinect: score every N-th frame of each sequence")
+    options.add_argument("--skeleton-lag", type=int, metavar="N",
+                         help="detect-kinect: compare depth frame i with skeleton frame i - N (default: "
+                              "each sequence's lag, found from its arm joints and depth)")
     options.add_argument("--model", metavar="YML",
                          help="detect-kinect: this detector (detector.yml.gz with its .json beside it) "
                               "instead of the shipped one")

@@ -28,6 +28,12 @@ joint is read as the place a detection should be (`Reading`) is stated with ever
   longer counts as an error.
 - "joint": Kinect's joints as they are.
 
+Kinect's skeleton stream runs 1-2 frames ahead of the depth images in UTD-MHAD (judged without
+the detector, `skeleton_lag`: the arm joints of skeleton frame i - 2 fall on the person at its
+depth in depth frame i 88% of the time, those of frame i 77%); fast hands are then 10-20 cm from
+where the depth shows them. So depth frame i is compared with skeleton frame i - lag, each
+sequence's lag found that way unless `--skeleton-lag` fixes it.
+
 Two sets of detections are scored: all that `detect_frame` returns (each past the classifier's
 own per-label `min_score` in detector.json) and those the tracker uses, scoring at least
 `EvidenceParams().min_score`. Kinect's skeleton is an estimate, not ground truth, so these are
@@ -196,12 +202,49 @@ def _pooled(rows: list[dict], reading: str, key: str | None) -> dict:
     return {label: _rates({c: sum(g[label][c] for g in got) for c in COUNTS}) for label in LABELS}
 
 
-def sequence_frames(depth_path: Path, every: int, model: Detector | None,
-                    params: TrackerParams) -> tuple[list[ScoredFrame], list[ScoredFrame], int, float]:
+ARM_JOINTS = ("left_elbow", "left_wrist", "left_hand", "right_elbow", "right_wrist", "right_hand")
+MAX_LAG = 3
+
+
+def skeleton_lag(depth_mm: np.ndarray, kinect: np.ndarray, k: Intrinsics, max_lag: int = MAX_LAG) -> int:
+    """How many frames Kinect's skeleton runs ahead of the depth images, judged without the
+    detector: the lag 0..max_lag at which most arm joints (ARM_JOINTS) of skeleton frame i - lag
+    project onto the person in depth frame i within 15 cm of its depth. The arms move fastest, so
+    a lag shows there first; on UTD-MHAD it is 1 or 2 frames in every sequence."""
+    arms = kinect[:, [KINECT_JOINTS.index(j) for j in ARM_JOINTS]]
+    n = len(depth_mm)
+    agree = []
+    for lag in range(min(max_lag, n - 1) + 1):
+        joints, depth = arms[: n - lag], depth_mm[lag:].astype(np.float64) * 0.001
+        with np.errstate(invalid="ignore"):
+            u = np.rint(k.fx * joints[..., 0] / joints[..., 2] + k.cx)
+            v = np.rint(k.fy * joints[..., 1] / joints[..., 2] + k.cy)
+        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
+        frame = np.broadcast_to(np.arange(len(joints))[:, None], inside.shape)
+        seen = np.zeros(inside.shape)
+        seen[inside] = depth[frame[inside], v[inside].astype(int), u[inside].astype(int)]
+        agree.append(float(np.mean((seen > 0) & (np.abs(seen - joints[..., 2]) < 0.15))))
+    return int(np.argmax(agree))
+
+
+@dataclass(frozen=True)
+class SequenceRun:
+    """One sequence's scored frames. frames: detections with the Kinect joints of their moment;
+    candidates: the same frames with every geodesic extremum as a detection of every label (their
+    recall is the most a classifier of these extrema could reach); lag: skeleton frame i - lag
+    goes with depth frame i; detect_s: mean seconds per detection."""
+
+    frames: list[ScoredFrame]
+    candidates: list[ScoredFrame]
+    n_frames: int
+    lag: int
+    detect_s: float
+
+
+def sequence_frames(depth_path: Path, every: int, model: Detector | None, params: TrackerParams,
+                    lag: int | None = None) -> SequenceRun:
     """Detections and Kinect joints of every `every`-th frame of one sequence, the frames seen as
-    the tracker sees them; the same frames with every geodesic extremum as a detection of every
-    label (their recall is the most a classifier of these extrema could reach); the sequence's
-    frame count and the mean seconds per detection."""
+    the tracker sees them, with skeleton frame i - lag (`lag` None: `skeleton_lag`'s)."""
     model = model or load_detector()
     depth = read_depth(depth_path)
     skeleton = skeleton_path(depth_path)
@@ -209,6 +252,7 @@ def sequence_frames(depth_path: Path, every: int, model: Detector | None,
         raise FileNotFoundError(f"no Kinect skeleton beside {depth_path}")
     joints = read_kinect_skeleton(skeleton, len(depth))
     k = Intrinsics(FOCAL_PX, FOCAL_PX, CX, CY, WIDTH, HEIGHT)
+    lag = skeleton_lag(depth, joints, k) if lag is None else lag
     factor = reduction_factor(k.width, params.work_width)
     out: list[ScoredFrame] = []
     candidates: list[ScoredFrame] = []
@@ -216,23 +260,25 @@ def sequence_frames(depth_path: Path, every: int, model: Detector | None,
     for i in range(len(depth)):
         frame = reduced_frame(Frame(i, depth[i].astype(np.float32) * np.float32(0.001), k, i / FPS), factor)
         previous = preprocess(frame, params.preprocess, previous)
-        if i % every:
+        if i % every or i < lag:
             continue
         started = time.perf_counter()
         detections = detect_frame(frame, previous, model)
         seconds += time.perf_counter() - started
-        out.append((detections, joints[i]))
+        out.append((detections, joints[i - lag]))
         found = agex(previous.subject_depth, frame.intrinsics, model.agex_params, previous.floor_plane)
         candidates.append(([Detection(label, tuple(float(v) for v in e.position), 1.0, e.pixel,
                                       e.orientation, e.geodesic_m)
-                            for e in found.extrema for label in LABELS], joints[i]))  # fmt: skip
-    return out, candidates, len(depth), seconds / max(len(out), 1)
+                            for e in found.extrema for label in LABELS], joints[i - lag]))  # fmt: skip
+    return SequenceRun(out, candidates, len(depth), lag, seconds / max(len(out), 1))
 
 
 def run_detect_kinect_bench(folder: Path, out_dir: Path, every: int = 3, names: list[str] | None = None,
-                            model_path: Path | None = None, docs: DocsTarget | None = None) -> dict:
+                            model_path: Path | None = None, docs: DocsTarget | None = None,
+                            lag: int | None = None) -> dict:
     """The detector on each sequence's every `every`-th frame; per-sequence and pooled scores in
-    each reading, for all detections and those at the tracker's min_score."""
+    each reading, for all detections and those at the tracker's min_score; the skeleton `lag`
+    frames behind (None: each sequence's `skeleton_lag`)."""
     paths = sequences(folder, names)
     if not paths:
         raise FileNotFoundError(f"no UTD-MHAD *_depth.mat files under {folder / 'Depth'}")
@@ -242,19 +288,20 @@ def run_detect_kinect_bench(folder: Path, out_dir: Path, every: int = 3, names: 
     ways = readings()
     rows, everything, started = [], [], time.perf_counter()
     for path in paths:
-        frames, candidates, n, per_frame = sequence_frames(path, every, model, params)
+        run = sequence_frames(path, every, model, params, lag)
+        frames, candidates = run.frames, run.candidates
         everything += frames
-        row = {"sequence": path.stem.removesuffix("_depth"), "frames": n, "scored": len(frames),
-               "detect_ms": 1000.0 * per_frame,
+        row = {"sequence": path.stem.removesuffix("_depth"), "frames": run.n_frames, "scored": len(frames),
+               "lag": run.lag, "detect_ms": 1000.0 * run.detect_s,
                "scores": {name: {key: scores(frames, reading, min_score=cut[key]) for key in SETS}
                           for name, reading in ways.items()},
                "extrema": {name: scores(candidates, reading) for name, reading in ways.items()}}  # fmt: skip
         rows.append(row)
         tracked = row["scores"]["surface"]["tracked"]
-        print(f"{row['sequence']:<10} {len(frames):3d} frames  " + "  ".join(
+        print(f"{row['sequence']:<10} {len(frames):3d} frames, lag {run.lag}  " + "  ".join(
             f"{label} R {tracked[label]['recall']:.2f} P {tracked[label]['precision']:.2f}"
             for label in LABELS) + f"  ({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
-    out = {"every": every, "radius_m": RADIUS_M, "min_score": cut["tracked"],
+    out = {"every": every, "radius_m": RADIUS_M, "min_score": cut["tracked"], "lag": lag,
            "readings": {name: vars(r) for name, r in ways.items()},
            "model": str(model_path) if model_path is not None else "tracker/observe/models/detector.yml.gz",
            "work_width": params.work_width, "rows": rows,
@@ -302,7 +349,10 @@ def markdown(out: dict) -> str:
         f"{100 * anchor['hand_span_m']:.0f} cm from its wrist through its hand joint, the foot at its "
         "foot joint, each moved by the surface offset; \"joint\", the joint as it is. \"all\": every "
         f"detection; \"tracked\": those scoring at least min_score {out['min_score']} (what the tracker "
-        f"uses). The bar, in the surface reading: {bar}."
+        f"uses). The bar, in the surface reading: {bar}. Kinect's skeleton runs ahead of the depth "
+        "images: depth frame i is compared with skeleton frame i - lag, "
+        + ("the lag each sequence's arm joints agree best with its depth at (`skeleton_lag`, in the "
+           "table)." if out["lag"] is None else f"lag {out['lag']} in every sequence.")
     )
     lines = [
         *textwrap.wrap(text, 100),
@@ -326,11 +376,11 @@ def markdown(out: dict) -> str:
     lines += [f"- {name}: " + ", ".join(f"{label} {by_label[label]['recall']:.3f}" for label in LABELS)
               for name, by_label in out["extrema"].items()]
     lines += ["", "Per sequence, recall / precision of the tracked detections:", "",
-              "| sequence | frames | " + " | ".join(f"{label} surface" for label in LABELS) + " | "
+              "| sequence | frames | lag | " + " | ".join(f"{label} surface" for label in LABELS) + " | "
               + " | ".join(f"{label} anchor" for label in LABELS) + " |",
-              "| --- | ---: | " + " | ".join("---:" for _ in range(2 * len(LABELS))) + " |"]  # fmt: skip
+              "| --- | ---: | ---: | " + " | ".join(["---:"] * 2 * len(LABELS)) + " |"]  # fmt: skip
     for r in out["rows"]:
         tracked = [r["scores"][name]["tracked"] for name in ("surface", "anchor")]
         cells = [_cell(by_label[label]) for by_label in tracked for label in LABELS]
-        lines.append(f"| {r['sequence']} | {r['scored']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {r['sequence']} | {r['scored']} | {r['lag']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
