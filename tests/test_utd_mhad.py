@@ -90,8 +90,10 @@ def test_the_real_sequences_joints_fall_on_the_person(tmp_path: Path) -> None:
     gt = gt_in_vocabulary(rec)
     # Kinect has no joint of the neck's or the chest's definition; the pelvis is its hips' midpoint.
     known = np.isfinite(gt).all(axis=2)
+    lag = rec.meta["skeleton_lag_frames"]
+    assert 1 <= lag <= 2  # the skeleton runs ahead of the depth: paired back
     assert not known[:, [JOINT_NAMES.index("neck"), JOINT_NAMES.index("chest")]].any()
-    assert known[:, JOINT_NAMES.index("pelvis")].all()
+    assert known[lag:, JOINT_NAMES.index("pelvis")].all() and not known[:lag].any()
     k = rec.intrinsics
     with np.errstate(invalid="ignore"):
         u = np.round(k.fx * np.nan_to_num(gt[..., 0]) / gt[..., 2] + k.cx)
@@ -101,3 +103,32 @@ def test_the_real_sequences_joints_fall_on_the_person(tmp_path: Path) -> None:
     on_person = np.zeros(u.shape, bool)
     on_person[inside] = rec.depth[frame[inside], v[inside].astype(int), u[inside].astype(int)] > 0
     assert on_person[known].mean() > 0.9, on_person[known].mean()
+
+
+def test_a_skeleton_running_ahead_of_the_depth_is_paired_back(tmp_path: Path) -> None:
+    """A hand that moves across the image: the skeleton shows each position two frames before the
+    depth does, and the converter pairs depth frame i with skeleton frame i - 2."""
+    frames, lag = 8, 2
+    depth = np.zeros((240, 320, frames), np.uint16)
+    skel = np.zeros((len(KINECT_JOINTS), 3, frames))
+    for i in range(frames):
+        seen = i - lag  # the hand's position the depth shows at frame i
+        if seen >= 0:
+            depth[100:110, 40 + 20 * seen : 50 + 20 * seen, i] = 2500  # mirrored columns
+        x = -((319 - (45 + 20 * i)) - 159) * 2.5 / 285.6  # Kinect X of raw column 45 + 20 i (mirrored)
+        for name in ("left_hand", "left_wrist", "left_elbow", "right_hand", "right_wrist", "right_elbow"):
+            skel[KINECT_JOINTS.index(name), :, i] = (x, (120 - 105) * 2.5 / 285.6, 2.5)
+    (tmp_path / "Depth").mkdir()
+    (tmp_path / "Skeleton").mkdir()
+    savemat(tmp_path / "Depth" / "a1_s1_t1_depth.mat", {"d_depth": depth})
+    savemat(tmp_path / "Skeleton" / "a1_s1_t1_skeleton.mat", {"d_skel": skel})
+    meta = convert(tmp_path / "Depth" / "a1_s1_t1_depth.mat", tmp_path / "a1.npz")
+    assert meta["skeleton_lag_frames"] == lag
+    gt = gt_in_vocabulary(load_recording(tmp_path / "a1.npz"))
+    wrist = gt[:, JOINT_NAMES.index("left_wrist")]
+    assert np.isnan(wrist[:lag]).all()
+    k = load_recording(tmp_path / "a1.npz")
+    for i in range(lag, frames):  # each paired joint lies on the hand the depth shows
+        u = round(k.intrinsics.fx * wrist[i, 0] / wrist[i, 2] + k.intrinsics.cx)
+        v = round(k.intrinsics.fy * wrist[i, 1] / wrist[i, 2] + k.intrinsics.cy)
+        assert k.depth[i, v, u] == 2500, i

@@ -10,6 +10,10 @@ camera (x right, y down, z forward), where a skeleton point is (-X, -Y, Z) and t
 v1 intrinsics at 320 x 240 (fx = fy = 285.6, cx = 159, cy = 120; a fit of the joints to the
 person's pixels, not a calibration) put 92-100% of each sequence's joints on the person.
 
+Kinect's skeleton runs a frame or two ahead of the depth images in these files; the converter
+finds the lag from the arm joints and the depth (`skeleton_lag`) and pairs each depth frame with
+the skeleton frame of its moment (`meta["skeleton_lag_frames"]`; the first frames get none).
+
 The skeleton is mapped onto the contract's vocabulary as `gt_joints` where Kinect has a joint of
 the same definition (`VOCABULARY_FROM_KINECT`: no neck or chest, the pelvis from the two hips); it
 is Kinect's estimate, with its own conventions (hips higher and wider than anatomical), and meta
@@ -38,6 +42,9 @@ KINECT_JOINTS: tuple[str, ...] = (
     "left_hip", "left_knee", "left_ankle", "left_foot",
     "right_hip", "right_knee", "right_ankle", "right_foot",
 )  # fmt: skip
+
+MAX_LAG = 3  # frames the skeleton may run ahead of the depth
+ARM_JOINTS = ("left_elbow", "left_wrist", "left_hand", "right_elbow", "right_wrist", "right_hand")
 
 # The Kinect joints each vocabulary joint is read from (their mean; the subject's own sides in
 # both). The pelvis is by definition the midpoint of the two hip joints, which Kinect's
@@ -100,16 +107,41 @@ def read_kinect_skeleton(path: str | Path, frames: int) -> np.ndarray:
     return kinect
 
 
-def read_skeleton(path: str | Path, frames: int) -> np.ndarray:
-    """(N, 16, 3) float32 metres in the contract's camera and vocabulary; NaN where Kinect gave
-    no joint (all zeros)."""
-    kinect = read_kinect_skeleton(path, frames)
+def skeleton_lag(depth_mm: np.ndarray, kinect: np.ndarray, k: Intrinsics, max_lag: int = MAX_LAG) -> int:
+    """How many frames Kinect's skeleton runs ahead of the depth images: the lag 0..max_lag at
+    which most arm joints (the fastest) of skeleton frame i - lag fall on the person in depth
+    frame i, within 15 cm of its depth. On UTD-MHAD subject 1 it is 1 or 2 frames in every
+    sequence (at 2, 88% of the arm joints agree; at 0, 77%)."""
+    arms = kinect[:, [KINECT_JOINTS.index(j) for j in ARM_JOINTS]]
+    n = len(depth_mm)
+    agree = []
+    for lag in range(min(max_lag, n - 1) + 1):
+        joints, depth = arms[: n - lag], depth_mm[lag:].astype(np.float64) * 0.001
+        with np.errstate(invalid="ignore"):
+            u = np.rint(k.fx * joints[..., 0] / joints[..., 2] + k.cx)
+            v = np.rint(k.fy * joints[..., 1] / joints[..., 2] + k.cy)
+        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
+        frame = np.broadcast_to(np.arange(len(joints))[:, None], inside.shape)
+        seen = np.zeros(inside.shape)
+        seen[inside] = depth[frame[inside], v[inside].astype(int), u[inside].astype(int)]
+        agree.append(float(np.mean((seen > 0) & (np.abs(seen - joints[..., 2]) < 0.15))))
+    return int(np.argmax(agree))
+
+
+def vocabulary_joints(kinect: np.ndarray) -> np.ndarray:
+    """(N, 20, 3) Kinect joints -> (N, 16, 3) float32 in the vocabulary (VOCABULARY_FROM_KINECT)."""
     out = np.full((len(kinect), len(JOINT_NAMES), 3), np.nan)
     for j, name in enumerate(JOINT_NAMES):
         sources = [KINECT_JOINTS.index(k) for k in VOCABULARY_FROM_KINECT.get(name, ())]
         if sources:
             out[:, j] = kinect[:, sources].mean(axis=1)
     return out.astype(np.float32)
+
+
+def read_skeleton(path: str | Path, frames: int) -> np.ndarray:
+    """(N, 16, 3) float32 metres in the contract's camera and vocabulary, frame by frame as the
+    file pairs them; NaN where Kinect gave no joint (all zeros)."""
+    return vocabulary_joints(read_kinect_skeleton(path, frames))
 
 
 def convert_utd_mhad(src: str | Path, out: str | Path, fps: float | None = None) -> dict:
@@ -119,8 +151,15 @@ def convert_utd_mhad(src: str | Path, out: str | Path, fps: float | None = None)
     if not src.is_file():
         raise FormatError(f"{src} does not exist; pass a UTD-MHAD *_depth.mat file.")
     depth = read_depth(src)
+    intrinsics = Intrinsics(FOCAL_PX, FOCAL_PX, CX, CY, WIDTH, HEIGHT)
     skeleton = skeleton_path(src)
-    joints = None if skeleton is None else read_skeleton(skeleton, len(depth))
+    joints, lag = None, 0
+    if skeleton is not None:
+        kinect = read_kinect_skeleton(skeleton, len(depth))
+        lag = skeleton_lag(depth, kinect, intrinsics)
+        paired = np.full_like(kinect, np.nan)  # depth frame i goes with skeleton frame i - lag
+        paired[lag:] = kinect[: len(kinect) - lag]
+        joints = vocabulary_joints(paired)
     rate = float(fps if fps is not None else FPS)
     meta = {
         "format": "utd-mhad",
@@ -134,7 +173,7 @@ def convert_utd_mhad(src: str | Path, out: str | Path, fps: float | None = None)
         meta["reference"] = (f"{skeleton.name}: the Kinect SDK's own skeleton estimate, not ground truth; "
                              "no neck or chest (Kinect has no joint of their definition), the pelvis "
                              "the midpoint of its two hips")  # fmt: skip
-    intrinsics = Intrinsics(FOCAL_PX, FOCAL_PX, CX, CY, WIDTH, HEIGHT)
+        meta["skeleton_lag_frames"] = lag  # the skeleton ran this far ahead; gt_joints paired back
     try:
         save_recording(out, depth, intrinsics, np.arange(len(depth)) / rate, meta,
                        gt_joints=joints, gt_joint_names=None if joints is None else JOINT_NAMES)  # fmt: skip
