@@ -23,10 +23,8 @@ from tracker.bench.detect_kinect import (
     references,
     scores,
     sequence_frames,
-    skeleton_lag,
 )
 from tracker.io.formats.utd_mhad import KINECT_JOINTS
-from tracker.io.recording import Intrinsics
 from tracker.observe.detect import LABELS, Detection
 from tracker.params import TrackerParams
 
@@ -186,19 +184,3 @@ def test_a_real_sequence_is_detected_at_the_working_resolution() -> None:
     # The detector saw the reduced 160x120 frame: its pixels are within it.
     assert detections and all(0 <= d.pixel[0] < 160 and 0 <= d.pixel[1] < 120 for d in detections)
 
-
-def test_the_skeleton_s_lag_is_found_from_the_arm_joints_on_the_person() -> None:
-    # A hand 20 cm wide sweeping 5 cm a frame across the image at 2.5 m; the skeleton's hand
-    # joints run two frames ahead of it, its other joints stand still.
-    k = Intrinsics(285.6, 285.6, 159.0, 120.0, 320, 240)
-    n = 20
-    depth = np.zeros((n, 240, 320), np.uint16)
-    kinect = np.full((n, len(KINECT_JOINTS), 3), np.nan)
-    for i in range(n):
-        x = -0.5 + 0.05 * i
-        u = int(round(k.fx * x / 2.5 + k.cx))
-        depth[i, 100:140, u - 11:u + 12] = 2500
-        for name in ("left_hand", "right_hand", "left_wrist", "right_wrist"):
-            kinect[max(i - 2, 0), J(name)] = (x, 0.0, 2.5)
-    assert skeleton_lag(depth, kinect, k) == 2
-    assert skeleton_lag(depth[2:], kinect[:-2], k) == 0

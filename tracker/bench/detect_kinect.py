@@ -29,10 +29,10 @@ joint is read as the place a detection should be (`Reading`) is stated with ever
 - "joint": Kinect's joints as they are.
 
 Kinect's skeleton stream runs 1-2 frames ahead of the depth images in UTD-MHAD (judged without
-the detector, `skeleton_lag`: the arm joints of skeleton frame i - 2 fall on the person at its
-depth in depth frame i 88% of the time, those of frame i 77%); fast hands are then 10-20 cm from
-where the depth shows them. So depth frame i is compared with skeleton frame i - lag, each
-sequence's lag found that way unless `--skeleton-lag` fixes it.
+the detector by tracker.io.formats.utd_mhad's `skeleton_lag`: the arm joints of skeleton frame
+i - 2 fall on the person at its depth in depth frame i 88% of the time, those of frame i 77%);
+fast hands are then 10-20 cm from where the depth shows them. So depth frame i is compared with
+skeleton frame i - lag, each sequence's lag found that way unless `--skeleton-lag` fixes it.
 
 Two sets of detections are scored: all that `detect_frame` returns (each past the classifier's
 own per-label `min_score` in detector.json) and those the tracker uses, scoring at least
@@ -64,6 +64,7 @@ from tracker.io.formats.utd_mhad import (
     WIDTH,
     read_depth,
     read_kinect_skeleton,
+    skeleton_lag,
     skeleton_path,
 )
 from tracker.io.recording import Frame, Intrinsics
@@ -200,31 +201,6 @@ def _pooled(rows: list[dict], reading: str, key: str | None) -> dict:
     summed, with their rates."""
     got = [r["scores"][reading][key] if key else r["extrema"][reading] for r in rows]
     return {label: _rates({c: sum(g[label][c] for g in got) for c in COUNTS}) for label in LABELS}
-
-
-ARM_JOINTS = ("left_elbow", "left_wrist", "left_hand", "right_elbow", "right_wrist", "right_hand")
-MAX_LAG = 3
-
-
-def skeleton_lag(depth_mm: np.ndarray, kinect: np.ndarray, k: Intrinsics, max_lag: int = MAX_LAG) -> int:
-    """How many frames Kinect's skeleton runs ahead of the depth images, judged without the
-    detector: the lag 0..max_lag at which most arm joints (ARM_JOINTS) of skeleton frame i - lag
-    project onto the person in depth frame i within 15 cm of its depth. The arms move fastest, so
-    a lag shows there first; on UTD-MHAD it is 1 or 2 frames in every sequence."""
-    arms = kinect[:, [KINECT_JOINTS.index(j) for j in ARM_JOINTS]]
-    n = len(depth_mm)
-    agree = []
-    for lag in range(min(max_lag, n - 1) + 1):
-        joints, depth = arms[: n - lag], depth_mm[lag:].astype(np.float64) * 0.001
-        with np.errstate(invalid="ignore"):
-            u = np.rint(k.fx * joints[..., 0] / joints[..., 2] + k.cx)
-            v = np.rint(k.fy * joints[..., 1] / joints[..., 2] + k.cy)
-        inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < k.width) & (v >= 0) & (v < k.height)
-        frame = np.broadcast_to(np.arange(len(joints))[:, None], inside.shape)
-        seen = np.zeros(inside.shape)
-        seen[inside] = depth[frame[inside], v[inside].astype(int), u[inside].astype(int)]
-        agree.append(float(np.mean((seen > 0) & (np.abs(seen - joints[..., 2]) < 0.15))))
-    return int(np.argmax(agree))
 
 
 @dataclass(frozen=True)
