@@ -32,10 +32,22 @@ def _length(xs, ys, z, r0, c0, r1, c1):
     return np.float64(np.sqrt(dx * dx + dy * dy + dz * dz)) + 1e-6
 
 
+@numba.njit(cache=True, inline="always")
+def _neighbour(index, z, jump, r, c, k):
+    """The node of pixel (r, c)'s k-th neighbour where the surface joins them, else -1."""
+    h, w = index.shape
+    rr, cc = r + _STEPS[k, 0], c + _STEPS[k, 1]
+    if rr < 0 or rr >= h or cc < 0 or cc >= w:
+        return -1
+    other = index[rr, cc]
+    if other < 0 or not _joined(z, jump, r, c, rr, cc):
+        return -1
+    return other
+
+
 @numba.njit(cache=True)
 def components(index, rows, cols, z, jump):
     """(N,) the connected piece of every node, numbered from 0 in order of each piece's first node."""
-    h, w = index.shape
     n = len(rows)
     label = np.full(n, -1, np.int64)
     stack = np.empty(n, np.int64)
@@ -50,13 +62,9 @@ def components(index, rows, cols, z, jump):
         while top:
             top -= 1
             node = stack[top]
-            r, c = rows[node], cols[node]
             for k in range(8):
-                rr, cc = r + _STEPS[k, 0], c + _STEPS[k, 1]
-                if rr < 0 or rr >= h or cc < 0 or cc >= w:
-                    continue
-                other = index[rr, cc]
-                if other < 0 or label[other] >= 0 or not _joined(z, jump, r, c, rr, cc):
+                other = _neighbour(index, z, jump, rows[node], cols[node], k)
+                if other < 0 or label[other] >= 0:
                     continue
                 label[other] = count
                 stack[top] = other
@@ -71,7 +79,6 @@ def spread_from(source, index, rows, cols, xs, ys, z, jump, dist, pred):
     predecessor change only where the source is nearer than what `dist` holds (all inf: a plain
     single-source search; the distances to earlier sources: their minimum, as when the
     search from a new source is cut at the farthest distance held and merged where better)."""
-    h, w = index.shape
     dist[source] = 0.0
     pred[source] = NO_PREDECESSOR
     heap = [(0.0, source)]
@@ -81,13 +88,10 @@ def spread_from(source, index, rows, cols, xs, ys, z, jump, dist, pred):
             continue
         r, c = rows[node], cols[node]
         for k in range(8):
-            rr, cc = r + _STEPS[k, 0], c + _STEPS[k, 1]
-            if rr < 0 or rr >= h or cc < 0 or cc >= w:
+            other = _neighbour(index, z, jump, r, c, k)
+            if other < 0:
                 continue
-            other = index[rr, cc]
-            if other < 0 or not _joined(z, jump, r, c, rr, cc):
-                continue
-            nd = d + _length(xs, ys, z, r, c, rr, cc)
+            nd = d + _length(xs, ys, z, r, c, rows[other], cols[other])
             if nd < dist[other]:
                 dist[other] = nd
                 pred[other] = node
