@@ -95,11 +95,11 @@ def test_plot_draws_both_trackers(tmp_path: Path) -> None:
 
 
 def test_speed_bench_rows_and_table() -> None:
-    from tracker.bench.speed import _first, _merged, markdown, tracker_rates
+    from tracker.bench.speed import _merged, markdown, tracker_rates
     from tracker.io.recording import load_recording
 
     assert _merged({"a": 1, "g": {"x": 1, "y": 2}}, {"g": {"y": 3}}) == {"a": 1, "g": {"x": 1, "y": 3}}
-    rec = _first(load_recording(RECORDINGS / "walk.npz"), 3)
+    rec = load_recording(RECORDINGS / "walk.npz").first(3)
     assert len(rec) == 3
     quick_start = TrackerParams.from_dict({"init": {"fit_body": False, "limb_restarts": 0}})
     rows = tracker_rates({"walk": rec}, quick_start, {"model-based only": {"evidence": {"use": False}}})
@@ -142,7 +142,7 @@ def test_call_costs_and_the_calls_of_a_tracked_frame(monkeypatch) -> None:
     """
     from tracker.bench import speed
     from tracker.bench.calls import CALL_SIZES, call_pattern, floor_ms, markdown
-    from tracker.bench.speed import _first, call_costs
+    from tracker.bench.speed import call_costs
     from tracker.io.recording import load_recording
 
     line = {"whole body": (2.0, 0.5), "arm": (1.5, 0.2), "forearm": (1.25, 0.05)}  # fixed, per hyp ms
@@ -163,7 +163,7 @@ def test_call_costs_and_the_calls_of_a_tracked_frame(monkeypatch) -> None:
         fixed, per = line[c["move"]]
         assert c["fixed_ms"] == pytest.approx(fixed) and c["per_hypothesis_ms"] == pytest.approx(per)
         assert c["call_ms"] == {str(n): pytest.approx(fixed + per * n) for n in CALL_SIZES}
-    rec = _first(load_recording(RECORDINGS / "walk.npz"), 3)
+    rec = load_recording(RECORDINGS / "walk.npz").first(3)
     quick_start = {"evidence": {"use": False}, "init": {"fit_body": False, "limb_restarts": 0}}
     pattern = call_pattern(rec, TrackerParams.from_dict(quick_start))
     assert pattern["frames"] == 2

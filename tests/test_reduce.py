@@ -6,7 +6,6 @@ from helpers import INTR, RECORDINGS
 
 from tracker.io.recording import Frame, Intrinsics, load_recording
 from tracker.observe.reduce import (
-    input_pixel,
     reduced_depth,
     reduced_frame,
     reduced_intrinsics,
@@ -50,7 +49,6 @@ def test_reduced_pixels_back_project_to_the_same_points() -> None:
         cu, cv = 4 * u + 1.5, 4 * v + 1.5  # the block's centre in the input
         ray = points[v, u] / points[v, u, 2]
         assert np.allclose(ray[:2], [(cu - k.cx) / k.fx, (cv - k.cy) / k.fy], atol=1e-6)
-    assert input_pixel((80, 60), 4) == (321, 241)
 
 
 def test_a_frame_at_twice_the_resolution_tracks_the_same() -> None:

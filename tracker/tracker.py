@@ -163,13 +163,14 @@ class Tracker:
         timings["search"] = time.perf_counter() - t1
         size = (frame.intrinsics.width, frame.intrinsics.height)
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
-        out = self._judge(frame, pre, lik, result, assoc, tracked, prior_fn, status, detections, timings)
+        out = self._judge(frame, pre, lik, result, assoc, tracked, prior_fn, status, detections, timings,
+                          reduction)  # fmt: skip
         timings["total"] = time.perf_counter() - t0
-        return replace(out, diagnostics=replace(out.diagnostics, reduction=reduction))
+        return out
 
     def _judge(self, frame: Frame, pre: Preprocessed, lik: DepthLikelihood, result: SearchResult,
                assoc: Association, tracked: np.ndarray, prior_fn: Objective | None, status: str,
-               detections: list[Detection], timings: dict[str, float]) -> FrameResult:
+               detections: list[Detection], timings: dict[str, float], reduction: int) -> FrameResult:
         """The last stage: the best pose's likelihood apart from its prior, its residual, whether
         it is lost, the velocity carried into the next frame, and the frame's result."""
         t2 = time.perf_counter()
@@ -216,6 +217,7 @@ class Tracker:
             unexplained=unexplained, preprocessed=pre, timings=timings,
             solver_iterations=self._iterations,
             solver_residual_m=float("nan") if self._solver_view is None else self._solver().data_rms_m(best),
+            reduction=reduction,
         ))  # fmt: skip
 
     # --- parts ------------------------------------------------------------------------

@@ -18,7 +18,7 @@ joint is read as the place a detection should be (`Reading`) is stated with ever
 
 - "surface" (the bar's reading): each Kinect joint moved towards the camera by the surface
   offset the tracker gives the label's anchors (tracker.evidence.propagate: `Anchor.surface_m`,
-  `_towards_camera`; head 5 cm, hand and foot 3 cm). Nothing else is moved: the distance is to
+  `towards_camera`; head 5 cm, hand and foot 3 cm). Nothing else is moved: the distance is to
   Kinect's head and hand joints as the issue states it.
 - "anchor": where the tracker itself takes a detection to lie on the body posed as Kinect's
   skeleton: the head's point 8 cm beyond the head joint, away from the shoulder centre; a hand
@@ -53,7 +53,7 @@ import numpy as np
 
 from tracker.bench.kinect import sequences
 from tracker.bench.report import DocsTarget
-from tracker.evidence.propagate import _towards_camera, anchors
+from tracker.evidence.propagate import anchors, towards_camera
 from tracker.io.formats.utd_mhad import (
     CX,
     CY,
@@ -130,7 +130,7 @@ def references(kinect: np.ndarray, reading: Reading) -> dict[str, np.ndarray]:
         hands.append((wrist, wrist + reading.hand_span_m * _unit(hand - wrist)) if reading.hand_span_m
                      else (hand, hand))  # fmt: skip
     places = {"head": [(head, head)], "hand": hands, "foot": [(j["left_foot"],) * 2, (j["right_foot"],) * 2]}
-    return {label: _towards_camera(np.array(v), reading.surface_m[label]) for label, v in places.items()}
+    return {label: towards_camera(np.array(v), reading.surface_m[label]) for label, v in places.items()}
 
 
 def _nearest(points: np.ndarray, segments: np.ndarray) -> np.ndarray:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ import numpy as np
 from tracker.bench.report import DocsTarget
 from tracker.evaluate.joints import evaluate
 from tracker.io.formats.utd_mhad import convert_utd_mhad
-from tracker.io.recording import JOINT_NAMES, Recording, gt_in_vocabulary, load_recording
+from tracker.io.recording import JOINT_NAMES, gt_in_vocabulary, load_recording
 from tracker.params import TrackerParams
 from tracker.track import track_recording
 
@@ -31,14 +30,6 @@ def sequences(folder: Path, names: list[str] | None = None) -> list[Path]:
     if names:
         found = [p for p in found if any(p.stem.startswith(f"{n}_") or p.stem == n for n in names)]
     return found
-
-
-def _first_frames(rec: Recording, frames: int) -> Recording:
-    """The recording's first `frames` frames."""
-    n = min(frames, len(rec))
-    return replace(rec, depth=rec.depth[:n], timestamps=rec.timestamps[:n],
-                   amplitude=None if rec.amplitude is None else rec.amplitude[:n],
-                   gt_joints=None if rec.gt_joints is None else rec.gt_joints[:n])  # fmt: skip
 
 
 def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerParams], frames: int,
@@ -53,7 +44,7 @@ def run_kinect_bench(folder: Path, out_dir: Path, configs: dict[str, TrackerPara
         converted = out_dir / f"{path.stem}.npz"
         if not converted.exists():
             convert_utd_mhad(path, converted)
-        rec = _first_frames(load_recording(converted), frames)
+        rec = load_recording(converted).first(frames)
         row: dict = {"sequence": path.stem.removesuffix("_depth"), "frames": len(rec)}
         reference = gt_in_vocabulary(rec).astype(np.float64)
         for name, params in configs.items():

@@ -185,14 +185,6 @@ def call_costs(seconds: float = 2.0) -> list[dict]:
     return rows
 
 
-def _first(rec: Recording, frames: int) -> Recording:
-    n = min(frames, len(rec))
-    return dataclasses.replace(
-        rec, depth=rec.depth[:n], timestamps=rec.timestamps[:n], amplitude=None,
-        gt_joints=None if rec.gt_joints is None else rec.gt_joints[:n],
-    )
-
-
 def resized(rec: Recording, width: int, height: int) -> Recording:
     """The recording at another image size (nearest-neighbour, no new depth values), its
     intrinsics scaled per axis to match: what a camera of that resolution would give of the
@@ -265,7 +257,7 @@ def run_speed_bench(out_dir: Path, params: TrackerParams, frames: int = 20,
     chosen = {k: v for k, v in CONFIGS.items() if not configs or k in configs}
     repo = Path(__file__).resolve().parents[2]
     paths = recordings or sorted((repo / "recordings").glob("*.npz"))
-    recs = {p.stem: _first(load_recording(p), frames) for p in paths}
+    recs = {p.stem: load_recording(p).first(frames) for p in paths}
     print("renderer variants, 176 x 144 (best window of each, taking turns):")
     render = renderer_rates(seconds)
     for r in render:

@@ -66,10 +66,10 @@ def anchor_positions(model: BodyModel, states: np.ndarray, anchor: Anchor) -> np
 def anchor_group_positions(model: BodyModel, states: np.ndarray, group: list[Anchor]) -> np.ndarray:
     """`anchor_positions` of several anchors at once -> (N, A, 3): the body posed once."""
     p = model.points_on_parts(states, np.array([a.part for a in group]), np.array([a.rest for a in group]))
-    return _towards_camera(p, np.array([a.surface_m for a in group])[None, :, None])
+    return towards_camera(p, np.array([a.surface_m for a in group])[None, :, None])
 
 
-def _towards_camera(points: np.ndarray, surface_m: float | np.ndarray) -> np.ndarray:
+def towards_camera(points: np.ndarray, surface_m: float | np.ndarray) -> np.ndarray:
     """Camera-frame points moved `surface_m` towards the camera: where the sensor sees the
     surface in front of a point inside the body."""
     return points - surface_m * points / np.linalg.norm(points, axis=-1, keepdims=True)
@@ -79,7 +79,7 @@ def span_distance(model: BodyModel, state: np.ndarray, anchor: Anchor, position:
     """How far a detection at `position` is from the anchor's span in `state` (m), the span seen
     from the camera like the anchor. Only for anchors that have a span."""
     ends = model.points_on_parts(state[None], np.array([anchor.part] * 2), np.array(anchor.span))[0]
-    ends = _towards_camera(ends, anchor.surface_m)
+    ends = towards_camera(ends, anchor.surface_m)
     axis = ends[1] - ends[0]
     t = float(np.clip(np.dot(position - ends[0], axis) / np.dot(axis, axis), 0.0, 1.0))
     return float(np.linalg.norm(ends[0] + t * axis - position))

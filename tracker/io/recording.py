@@ -11,7 +11,7 @@ import math
 import os
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -156,6 +156,13 @@ class Recording:
             amplitude=None if self.amplitude is None else self.amplitude[i],
             gt_joints=None if gt is None else gt[i],
         )
+
+    def first(self, frames: int) -> Recording:
+        """The recording's first `frames` frames (all of them if it has fewer)."""
+        n = min(frames, len(self))
+        return replace(self, depth=self.depth[:n], timestamps=self.timestamps[:n],
+                       amplitude=None if self.amplitude is None else self.amplitude[:n],
+                       gt_joints=None if self.gt_joints is None else self.gt_joints[:n])  # fmt: skip
 
     @property
     def fps(self) -> float:

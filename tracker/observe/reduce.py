@@ -47,18 +47,10 @@ def reduced_depth(depth: np.ndarray, factor: int) -> np.ndarray:
 
 
 def reduced_frame(frame: Frame, factor: int) -> Frame:
-    """The frame at 1 / factor of its size (amplitude by block mean); itself when factor is 1."""
+    """The frame at 1 / factor of its size, without its amplitude (nothing downstream reads it);
+    itself when factor is 1."""
     if factor <= 1:
         return frame
-    amplitude = frame.amplitude
-    if amplitude is not None:
-        h, w = amplitude.shape[0] // factor, amplitude.shape[1] // factor
-        a = np.asarray(amplitude, np.float32)[: h * factor, : w * factor]
-        amplitude = a.reshape(h, factor, w, factor).mean(axis=(1, 3)).astype(np.float32)
     return replace(frame, depth=reduced_depth(frame.depth, factor),
-                   intrinsics=reduced_intrinsics(frame.intrinsics, factor), amplitude=amplitude)  # fmt: skip
+                   intrinsics=reduced_intrinsics(frame.intrinsics, factor), amplitude=None)  # fmt: skip
 
-
-def input_pixel(pixel: tuple[int, int], factor: int) -> tuple[int, int]:
-    """A reduced image's pixel -> the input pixel at its block's centre (rounded down)."""
-    return tuple(int(c * factor + (factor - 1) // 2) for c in pixel)  # type: ignore[return-value]
