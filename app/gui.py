@@ -90,7 +90,6 @@ class ParamControls:
         self._get, self._apply, self._save_dir = get, apply, save_dir
         self._lock = threading.RLock()
         self.controls: dict[str, viser.GuiInputHandle] = {}
-        self._typed: set[str] = set()  # controls whose values are typed: judged after a pause
         self._timers: dict[str, threading.Timer] = {}
         self._marked: dict[str, tuple[str, str | None]] = {}  # refused: the label and hint before
         gui = server.gui
@@ -113,8 +112,6 @@ class ParamControls:
                         handle = self._add(gui, leaf, value_at(params, leaf.path))
                         if handle is not None:
                             self.controls[leaf.path] = handle
-                            if not isinstance(handle, (viser.GuiCheckboxHandle, viser.GuiDropdownHandle)):
-                                self._typed.add(leaf.path)
                             handle.on_update(self._on_change(leaf.path))
         self.reset_button.on_click(lambda _: self.load(TrackerParams(), "defaults"))
         self.save_button.on_click(self._save)
@@ -153,7 +150,8 @@ class ParamControls:
 
     def _on_change(self, path: str) -> Callable[[viser.GuiEvent], None]:
         def changed(event: viser.GuiEvent) -> None:
-            if event.client is None or path not in self._typed:  # set by code, or a click
+            clicked = isinstance(self.controls[path], (viser.GuiCheckboxHandle, viser.GuiDropdownHandle))
+            if event.client is None or clicked:  # set by code, or a click: nothing is typed
                 self._judge(path, event.client, typed=False)
                 return
             with self._lock:  # each keystroke starts the pause again; the last value is judged
