@@ -21,6 +21,7 @@ from tracker.model.skeleton import BODY_CHAIN, LOWER, N_DOF, UPPER, dof_index
 from tracker.params import DynamicsParams, InitParams, LikelihoodParams, SearchParams, TrackerParams
 from tracker.search.climb import hill_climb
 from tracker.search.prior import log_prior, predict
+from tracker.track import track_recording
 
 
 @pytest.fixture(scope="module")
@@ -163,6 +164,15 @@ def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(leaving) -> None
     assert np.nanmean(err[:4]) < 0.06
     assert np.nanmean(err[8:]) < 0.06  # started again once the person came back
     assert list(result.extras["status"][3:8]) == ["tracking"] + ["no_subject"] * 3 + ["started"]
+
+
+def test_observing_the_next_frame_while_tracking_changes_no_result(leaving) -> None:
+    """The command line tracks pipelined (the default); one frame at a time gives the same joints,
+    through the person leaving, the empty frames and the start again."""
+    path, out, _ = leaving
+    params = TrackerParams.from_json((out.parent / "p.json").read_text()).replace_path("pipelined", False)
+    one_at_a_time = track_recording(load_recording(path), params)
+    np.testing.assert_array_equal(one_at_a_time.joints, load_result(out).joints)
 
 
 def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -19,14 +20,40 @@ from tracker.tracker import Tracker
 
 
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
-    """Each frame's result and the wall-clock seconds it took, in order."""
+    """Each frame's result and the wall-clock seconds since the one before, in order.
+
+    With `params.pipelined` the next frame is observed (preprocessed, its detections found) on a
+    second thread while this one is tracked: those stages run mostly outside the interpreter
+    lock (OpenCV, numba), so a frame costs about the longer of the two halves, not their sum.
+    The results are the same: observing needs only the frames before, never the pose."""
     tracker = Tracker(params)
+    frames = iter(recording)
+    pool = ThreadPoolExecutor(1, thread_name_prefix="observe") if params.pipelined else None
     try:
-        for frame in recording:
-            t = time.perf_counter()
-            result = tracker.step(frame)
-            yield result, time.perf_counter() - t
+        t = time.perf_counter()
+        if pool is None:
+            for frame in frames:
+                result = tracker.step(frame)
+                now = time.perf_counter()
+                yield result, now - t
+                t = now
+            return
+
+        def ahead() -> Future | None:
+            frame = next(frames, None)
+            return None if frame is None else pool.submit(tracker.observe, frame)
+
+        coming = ahead()
+        while coming is not None:
+            obs = coming.result()
+            coming = ahead()
+            result = tracker.track(obs)
+            now = time.perf_counter()
+            yield result, now - t
+            t = now
     finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         tracker.close()
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -56,19 +56,39 @@ def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
     return float(bad.sum() / max(int(present.sum()), 1))
 
 
-# The body fit's trials: overall size, then arm and leg lengths, a step either way.
+# The body fit's trials: overall size, then arm and leg lengths and limb girths, a step either way.
 _FIT_TRIALS: tuple[tuple[str, float], ...] = (
     ("scale", 0.95), ("scale", 1.05), ("arms", 0.92), ("arms", 1.08), ("legs", 0.94), ("legs", 1.06),
+    ("girth", 0.9), ("girth", 1.1),
 )
 
 
 def _fit_shape(shape: BodyShape, kind: str, factor: float) -> BodyShape:
-    """One body-fit trial's shape: `shape` scaled overall, or its arms or legs."""
+    """One body-fit trial's shape: `shape` scaled overall, its arms' or legs' lengths, or its
+    limbs' girths."""
     if kind == "scale":
         return shape.scaled(factor)
     if kind == "arms":
         return shape.with_limbs(arm_factor=factor)
+    if kind == "girth":
+        return shape.with_limb_girths(factor)
     return shape.with_limbs(leg_factor=factor)
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """One frame as the tracker sees it before searching (Tracker.observe): at the working
+    resolution, preprocessed, and, with a subject in view, its detections, the surfaces that may
+    hide the body and the solver's view (ICP only)."""
+
+    frame: Frame
+    pre: Preprocessed
+    reduction: int
+    timings: dict[str, float]
+    subject: bool = False
+    detections: list[Detection] = field(default_factory=list)
+    hiding: np.ndarray | None = None
+    solver_view: SolverFrame | None = None
 
 
 class Tracker:
@@ -134,25 +154,45 @@ class Tracker:
         the automatic start (`_start`), or predict with the constant-velocity prior and climb from
         there (`_track`); (4) bring the detections the pose does not explain into it
         (`_associate`); (5) judge the result: its likelihood apart from the prior, the residual,
-        lost or tracking, and the velocity carried to the next frame."""
+        lost or tracking, and the velocity carried to the next frame. `observe` is (1) and (2),
+        `track` the rest."""
+        return self.track(self.observe(frame))
+
+    def observe(self, frame: Frame) -> Observation:
+        """What the frame shows before any pose is searched: it needs the previous observation,
+        never the pose, so the next frame can be observed while this one is tracked (on another
+        thread: tracker.track.track_frames). Calls must come in frame order."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         reduction = reduction_factor(frame.intrinsics.width, self.params.work_width)
         frame = reduced_frame(frame, reduction)
         pre = preprocess(frame, self.params.preprocess, previous=self.previous)
         self.previous = pre
-        timings["preprocess"] = time.perf_counter() - t0
         if int(pre.subject_mask.sum()) < self.params.init.min_subject_px:
+            timings["preprocess"] = time.perf_counter() - t0
+            return Observation(frame, pre, reduction, timings)
+        lkp = self.params.likelihood
+        hiding = hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None
+        view = solver_frame(frame, pre, self.params.solver) if self._icp else None
+        timings["preprocess"] = time.perf_counter() - t0
+        detections = self._detect(frame, pre, timings)
+        return Observation(frame, pre, reduction, timings, True, detections, hiding, view)
+
+    def track(self, obs: Observation) -> FrameResult:
+        """Stages (3)-(5) of `step` on an observation made by `observe`."""
+        t0 = time.perf_counter()
+        frame, pre, reduction, timings = obs.frame, obs.pre, obs.reduction, dict(obs.timings)
+        if not obs.subject:
             self.reset()
             return self._empty(frame, pre, timings, reduction)
-        detections = self._detect(frame, pre, timings)
+        detections = obs.detections
         lik = self._likelihood(frame)
-        lkp = self.params.likelihood
-        lik.set_frame(pre.subject_depth,
-                      hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None)
+        lik.set_frame(pre.subject_depth, obs.hiding)
         t1 = time.perf_counter()
         self._solver_cache, self._iterations = None, 0
-        self._solver_view = solver_frame(frame, pre, self.params.solver) if self._icp else None
+        self._solver_view = obs.solver_view if self._icp else None
+        if self._icp and self._solver_view is None:  # observed before the method was changed
+            self._solver_view = solver_frame(frame, pre, self.params.solver)
         if self.state is None:
             self._start_detections = [d for d in detections if d.score >= self.params.evidence.min_score]
             result, prior_fn = self._start(pre, lik), None
@@ -165,7 +205,7 @@ class Tracker:
         assoc = self._associate(lik, detections, result, prior_fn, timings, size)
         out = self._judge(frame, pre, lik, result, assoc, tracked, prior_fn, status, detections, timings,
                           reduction)  # fmt: skip
-        timings["total"] = time.perf_counter() - t0
+        timings["total"] = time.perf_counter() - t0 + sum(obs.timings.values())
         return out
 
     def _judge(self, frame: Frame, pre: Preprocessed, lik: DepthLikelihood, result: SearchResult,
@@ -580,9 +620,13 @@ class Tracker:
         the start's best pose, which many candidates had competed for, and the body stayed the
         size the measured height gave (10% short on the benchmark's subject, ankles 13 cm off).
         Arms and legs take one step each way: from a start with an arm wrong, more steps made
-        it 17% long."""
+        it 17% long. Limb girths only with the solver (with them the twenty-recording loop went
+        0.921 -> 0.934 P@10cm); the climb's fit with them lost 1.4 points over the benchmark
+        (docs/experiments.md)."""
         fit = self._local(2, 0.5, self.params.search.limb_poses, end_moves=False)
         for kind, factor in _FIT_TRIALS:
+            if kind == "girth" and not self._icp:
+                continue
             steps = self.params.solver.fit_scale_steps if self._icp and kind == "scale" else 1
             for _ in range(steps):  # on while it helps
                 previous_model = self.model

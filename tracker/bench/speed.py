@@ -48,6 +48,7 @@ CONFIGS: dict[str, dict] = {
     "ICP solver, 600 points": {"search": {"method": "icp"}, "solver": {"points": 600}},
     "ICP solver, also from the last pose": {"search": {"method": "icp"}, "solver": {"from_last_pose": True}},
     "ICP solver, one render process": {"search": {"method": "icp"}, "render_processes": 1},
+    "ICP solver, one frame at a time": {"search": {"method": "icp"}, "pipelined": False},
     "hill climb, combined (default)": {},
     "hill climb, tiles not cropped": {"likelihood": {"crop": False}},
     "hill climb, unoptimised (whole body, whole image)": {"draw_moving_only": False,

@@ -79,7 +79,7 @@ def chain_tables(joint_origins: np.ndarray) -> ChainTables:
     )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _skew_exp(w: np.ndarray) -> np.ndarray:
     """Rodrigues: rotation vector (3,) -> matrix (3, 3)."""
     t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -102,7 +102,7 @@ def _skew_exp(w: np.ndarray) -> np.ndarray:
     return r
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _left_jacobian(w: np.ndarray) -> np.ndarray:
     """J_l(w) = I + (1 - cos t) / t^2 [w]x + (t - sin t) / t^3 [w]x^2."""
     t2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
@@ -117,7 +117,7 @@ def _left_jacobian(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * k + b * (k @ k)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def pose_chain(state, parents, offsets, factor_start, factor_count, factor_dof, factor_kind,
                factor_axis, body_to_camera):  # fmt: skip
     """One state -> world rotations (B, 3, 3) and joint positions (B, 3) of every part, and the

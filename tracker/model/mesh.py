@@ -118,7 +118,7 @@ def _capsule_distance(p0: float, p1: float, p2: float, cap: np.ndarray) -> float
     return (np.sqrt((d0 / rx) ** 2 + d1**2 / r_min**2 + (d2 / rz) ** 2) - 1.0) * r_min
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _distances_kernel(points: np.ndarray, caps: np.ndarray) -> np.ndarray:
     out = np.empty((len(caps), len(points)))
     for i in range(len(points)):
@@ -127,7 +127,7 @@ def _distances_kernel(points: np.ndarray, caps: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _union_kernel(points: np.ndarray, caps: np.ndarray, k: float) -> np.ndarray:
     """The capsules' distances folded pairwise by a polynomial smooth minimum, per point."""
     out = np.empty(len(points))

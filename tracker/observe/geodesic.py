@@ -45,7 +45,7 @@ def _neighbour(index, z, jump, r, c, k):
     return other
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def components(index, rows, cols, z, jump):
     """(N,) the connected piece of every node, numbered from 0 in order of each piece's first node."""
     n = len(rows)
@@ -73,7 +73,7 @@ def components(index, rows, cols, z, jump):
     return label
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def spread_from(source, index, rows, cols, xs, ys, z, jump, dist, pred):
     """Dijkstra from `source`, in place over `dist` (N,) and `pred` (N,): a node's distance and
     predecessor change only where the source is nearer than what `dist` holds (all inf: a plain

@@ -80,7 +80,7 @@ def limb_grids(model: BodyModel) -> list[LimbGrid]:
     return grids
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _mean_bone_distance(points: np.ndarray, at: np.ndarray) -> np.ndarray:
     """Per pose (N, 3 joints, 3): the mean over the P x 3 points of the distance to the nearer of
     its two bones (joint 0 to 1, 1 to 2) -> (N,). One pass, no N x P temporaries: an arm's grid

@@ -293,7 +293,7 @@ def _lm_step(hessian: np.ndarray, gradient: np.ndarray, lam: float, free: np.nda
     return _damped_step(hessian, gradient, lam, free, x, LOWER, UPPER)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _damped_step(hessian, gradient, lam, free, x, lower, upper):
     n = len(x)
     active = free.copy()

@@ -50,7 +50,7 @@ def _carried(rest, i, b, rot, pos, origins):
             m[2, 0] * l0 + m[2, 1] * l1 + m[2, 2] * l2 + t[2])  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def skin_posed(rest, bones, weights, faces, rot, pos, origins, verts_out, normals_out):
     """The tracking mesh posed by linear-blend skinning (V, 3) in verts_out, with its area-weighted
     unit vertex normals in normals_out: the surface the renderer draws, for the data term."""
@@ -84,7 +84,7 @@ def skin_posed(rest, bones, weights, faces, rot, pos, origins, verts_out, normal
             normals_out[i, 2] /= n
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _nearest_vertices(points, verts, cell_m):
     """Each point's nearest vertex (N,), by a uniform grid of `cell_m` cells over the vertices,
     searched ring by ring until no nearer vertex can be left."""
@@ -143,7 +143,7 @@ def _nearest_vertices(points, verts, cell_m):
     return nearest
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, nogil=True, fastmath=True)
 def data_rows(points, rest, bones, weights, verts, normals, rot, pos, origins, axes, pivots, moves,
               cell_m, r_out, j_out):  # fmt: skip
     """Per point (N, 3): its distance along the normal of its nearest vertex of the posed mesh
@@ -174,7 +174,7 @@ def data_rows(points, rest, bones, weights, verts, normals, rot, pos, origins, a
     return nearest
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def free_space_rows(samples, normals, sample_part, rot, pos, origins, axes, pivots, moves, depth,
                     subject, unknown, near, fx, fy, cx, cy, margin, tolerance, r_out, j_out,
                     rows_out):  # fmt: skip
@@ -242,7 +242,7 @@ def free_space_rows(samples, normals, sample_part, rot, pos, origins, axes, pivo
     return written
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _segments_closest(p1, q1, p2, q2):
     """Parameters (s, t) of the closest points of segments p1-q1 and p2-q2 (Ericson, 5.1.9)."""
     d1, d2, r = q1 - p1, q2 - p2, p1 - p2
@@ -265,7 +265,7 @@ def _segments_closest(p1, q1, p2, q2):
     return s, t
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def collision_rows(pairs, share, cap_part, cap_ends, cap_radii, rot, pos, origins, axes, pivots, moves,
                    r_out, j_out):  # fmt: skip
     """Per capsule pair (P, 2): how far they overlap beyond `share` of their mean radii summed, in
@@ -298,7 +298,7 @@ def collision_rows(pairs, share, cap_part, cap_ends, cap_radii, rot, pos, origin
             j_out[k, d] = -(normal @ v)
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True, nogil=True, fastmath=True)
 def accumulate(r, j, weight, delta, hessian, gradient):
     """Add rows (M,) r and (M, D) j, each costing `weight` (M,) per nat, to the normal equations
     (hessian (D, D), gradient (D,), in place); returns their cost. Huber with `delta` > 0: r^2 / 2
@@ -332,7 +332,7 @@ def accumulate(r, j, weight, delta, hessian, gradient):
     return cost
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def symmetrise(hessian):
     """Copy the upper triangle `accumulate` fills into the lower one."""
     n = hessian.shape[0]
