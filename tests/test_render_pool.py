@@ -44,12 +44,29 @@ def body_scene() -> dict:
             "arm": arm, "base_skin": base_skin, "single": single}
 
 
-def _pooled(s: dict, processes: int = 2) -> PooledRenderer:
+def _pooled(s: dict, processes: int = 2, wait: bool = True) -> PooledRenderer:
     r = make_renderer(CAMERA, MODEL, "gl", batch=16, processes=processes)
     assert isinstance(r, PooledRenderer)
     r.set_mesh(s["body"].tracking_mesh)
     r.set_observation(s["observed"])
+    if wait:
+        assert r.wait_for_helpers() == processes - 1
     return r
+
+
+def test_batches_are_scored_here_until_the_helper_is_up(body_scene: dict) -> None:
+    """The first frame does not wait for a helper to import and make its GL context; once up it
+    gets the mesh and observation sent before, and its share of the next batch."""
+    s = body_scene
+    with _pooled(s, wait=False) as r:
+        m = s["body"].skin_matrices(s["states"])
+        before = r.errors(m)
+        assert r.helped == 0 and not r.helpers[0].ready
+        assert r.wait_for_helpers() == 1
+        after = r.errors(m)
+        assert r.helped == 4
+    np.testing.assert_allclose(before, s["single"]["whole"], rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(after, s["single"]["whole"], rtol=1e-5, atol=1e-3)
 
 
 def test_a_package_in_the_working_directory_does_not_replace_the_helpers(
@@ -142,9 +159,10 @@ def test_one_process_is_the_plain_gl_renderer() -> None:
 def test_a_helper_that_never_starts_is_dropped(body_scene: dict, monkeypatch: pytest.MonkeyPatch,
                                                caplog: pytest.LogCaptureFixture) -> None:
     s = body_scene
-    with _pooled(s) as r:
+    with _pooled(s, wait=False) as r:
         helper = r.helpers[0]
         monkeypatch.setattr(helper.conn, "poll", lambda timeout: False)  # as if it hung
+        monkeypatch.setattr(helper, "started", helper.started - 61.0)  # for over a minute
         with caplog.at_level(logging.WARNING, logger="tracker.likelihood.pool"):
             got = r.errors(s["body"].skin_matrices(s["states"]))
         assert "did not start" in caplog.text

@@ -5,7 +5,9 @@ idle; a second GL context in another process, scoring half of every batch, rough
 hypotheses scored per second on two cores (docs/benchmarks.md, Speed). The helpers are
 `python -m tracker.likelihood.pool FD` processes talking over a socket: the mesh and each frame's
 observation go to all of them, and every batch of two or more hypotheses is cut into one chunk
-per process, the first scored here while the others are scored there.
+per process, the first scored here while the others are scored there. A helper takes part once
+it is up (a second or more while it imports and makes its GL context): until then this process
+scores every batch, so the first frame's start does not wait for it.
 
 A helper that dies or fails loses nothing: its chunk is scored here, a warning says so, and
 the pool goes on without it.
@@ -18,6 +20,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -51,9 +54,20 @@ class _Helper:
         theirs.close()
         self.conn: Connection | None = Connection(ours.detach())
         self.ready = False
-        self.send(("init", camera, error_model, batch, crop))
+        self.started = time.monotonic()
+        # The mesh and observation sent while the helper starts: only the latest of each counts,
+        # and writing them would block until it reads.
+        self.pending: dict[str, tuple] = {}
+        self._write(("init", camera, error_model, batch, crop))
 
     def send(self, message: tuple) -> None:
+        """Send now, or, before the helper is up, keep a mesh or observation for when it is."""
+        if not self.ready and message[0] in ("mesh", "observation"):
+            self.pending[message[0]] = message
+        else:
+            self._write(message)
+
+    def _write(self, message: tuple) -> None:
         if self.conn is None:
             return
         try:
@@ -75,12 +89,19 @@ class _Helper:
             return None
         return value
 
-    def wait_ready(self) -> bool:
-        if not self.ready and self.conn is not None:
-            if not self.conn.poll(READY_WAIT_S):
+    def is_ready(self) -> bool:
+        """Whether the helper is up, without waiting; the state kept for it is sent once it is."""
+        if self.ready or self.conn is None:
+            return self.ready
+        if not self.conn.poll(0):
+            if time.monotonic() - self.started > READY_WAIT_S:
                 self.fail(f"did not start within {READY_WAIT_S:.0f} s")
-                return False
-            self.ready = self.receive() == "ready"
+            return False
+        self.ready = self.receive() == "ready"
+        if self.ready:
+            for kind in ("mesh", "observation"):
+                if kind in self.pending:
+                    self._write(self.pending.pop(kind))
         return self.ready
 
     def fail(self, why: str) -> None:
@@ -118,6 +139,13 @@ class PooledRenderer(DepthRenderer):
     def live_helpers(self) -> list[_Helper]:
         return [h for h in self.helpers if h.conn is not None]
 
+    def wait_for_helpers(self, timeout_s: float = READY_WAIT_S) -> int:
+        """Wait until every helper is up or dropped (at most `timeout_s`); how many are up."""
+        end = time.monotonic() + timeout_s
+        while any(not h.is_ready() for h in self.live_helpers()) and time.monotonic() < end:
+            time.sleep(0.01)
+        return sum(h.ready for h in self.live_helpers())
+
     def set_mesh(self, mesh: SkinnedMesh) -> None:
         super().set_mesh(mesh)
         self.local.set_mesh(mesh)
@@ -143,8 +171,8 @@ class PooledRenderer(DepthRenderer):
 
     def _shared(self, m: np.ndarray, call: tuple,
                 here: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-        """Score the first chunk of m here and one chunk on each ready helper."""
-        helpers = [h for h in self.live_helpers() if h.wait_ready()] if len(m) > 1 else []
+        """Score the first chunk of m here and one chunk on each helper that is up."""
+        helpers = [h for h in self.live_helpers() if h.is_ready()] if len(m) > 1 else []
         chunks = np.array_split(m, len(helpers) + 1)
         sent = []
         for h, chunk in zip(helpers, chunks[1:], strict=True):
