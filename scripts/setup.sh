@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what the project needs on a fresh Debian machine, then stays quiet on later runs:
 # system packages for headless OpenGL (and Chromium for the browser tests), a virtualenv in
-# .venv with the project and its test tools. Sourced by demo.sh and test.sh.
+# .venv with the project, its test tools and Dask for `batch`. Sourced by demo.sh and test.sh.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -30,7 +30,7 @@ stamp=".venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)"
 if [ ! -f "$stamp" ]; then
   echo "installing the project into .venv"
   .venv/bin/python -m pip install -q --upgrade pip
-  .venv/bin/python -m pip install -q -e ".[test]"
+  .venv/bin/python -m pip install -q -e ".[test,batch]"
   rm -f .venv/.installed-*
   touch "$stamp"
 fi

@@ -1,4 +1,4 @@
-"""Command line: `python -m tracker {track,evaluate,detect,camera,info,convert,export} ...`.
+"""Command line: `python -m tracker {track,batch,evaluate,detect,camera,info,convert,export} ...`.
 
 Errors a user can cause end as one sentence on stderr and exit status 2; a path a command
 cannot write is found before the command does its work. The benchmarks, the recording generator
@@ -20,7 +20,6 @@ if TYPE_CHECKING:
     from tracker.params import TrackerParams
     from tracker.result import FrameResult
 
-MIN_CAMERA_HEIGHT_M = 0.2  # `track --camera auto` takes a floor found nearer than this for none
 DEFAULT_EXPORT_FPS = 25.0  # the Stanford ToF rate, used when neither --fps nor --recording says
 PROGRESS_INTERVAL_S = 5.0  # `track` without a terminal: at most one progress line this often
 
@@ -104,32 +103,21 @@ def _cmd_track(args: argparse.Namespace) -> None:
     from tracker.io.recording import load_recording
     from tracker.io.results import save_result
     from tracker.io.text import significant
-    from tracker.track import track_recording
+    from tracker.track import find_setup, track_as_set_up
 
     out = writable(args.out)
     floor_csv = writable(args.floor_frame, in_place=True) if args.floor_frame else None
     params = load_params(args.params)
     rec = load_recording(args.recording)
-    setup = None
-    if args.camera == "auto":
-        from tracker.observe.camera_setup import estimate_setup
-
-        setup = estimate_setup((rec.frame(i) for i in range(len(rec))), params=params.preprocess)
-        if setup is not None and setup.height_m < MIN_CAMERA_HEIGHT_M:
-            setup = None  # a "floor" at the camera is some other surface, or noise
-        if setup is not None:
-            print(f"camera {setup.height_m:.2f} m above the floor, tilted {setup.tilt_deg:.1f} deg, "
-                  f"rolled {setup.roll_deg:.1f} deg")
+    setup = find_setup(rec, params, args.camera)
+    if setup is not None:
+        print(f"camera {setup.height_m:.2f} m above the floor, tilted {setup.tilt_deg:.1f} deg, "
+              f"rolled {setup.roll_deg:.1f} deg")
     if floor_csv is not None and setup is None:  # said before tracking, not after
         why = "none was found in the first frames" if args.camera == "auto" else "--camera upright skips it"
         raise UserError(f"--floor-frame needs the floor: {why}.")
     with frame_progress(len(rec), args.quiet) as progress:
-        if setup is not None and setup.quarter_turns:
-            from tracker.track import track_with_setup
-
-            result = track_with_setup(rec, params, setup, on_frame=progress)
-        else:
-            result = track_recording(rec, params, on_frame=progress)
+        result = track_as_set_up(rec, params, setup, on_frame=progress)
     save_result(out, result)
     fps = len(result) / max(float(result.frame_seconds.sum()), 1e-9)
     print(f"wrote {out}: {len(result)} frames at {significant(fps)} frames/s")
@@ -143,6 +131,35 @@ def _cmd_track(args: argparse.Namespace) -> None:
         write_text(floor_csv, floor_frame_csv(rec, result, setup))
         print(f"wrote {floor_csv}: joints in the floor frame "
               "(y up, origin on the floor below the camera)")
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    """Exit status 1 when any recording failed (each said on stderr), else 0."""
+    from tracker.batch.run import ClusterError, dask_client, run_batch
+    from tracker.batch.sources import BatchInputError, find_jobs
+
+    if args.workers is not None and args.scheduler is not None:
+        raise UserError("give --workers (a local cluster) or --scheduler (an existing one), not both.")
+    if args.workers is not None and args.workers < 1:
+        raise UserError(f"--workers {args.workers}: give a whole number of at least 1.")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file; name a folder for the results.")
+    params = load_params(args.params)
+    try:
+        jobs = find_jobs(args.sources, out)
+        out.mkdir(parents=True, exist_ok=True)
+        writable(out / "summary.json")
+        with dask_client(args.workers, args.scheduler) as client:
+            rows = run_batch(jobs, out, params, client, args.camera, args.quiet)
+    except (BatchInputError, ClusterError) as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"cannot write {out} ({exc.strerror or exc}); check the folder.") from None
+    failed = sum(r["outcome"] == "failed" for r in rows)
+    print(f"wrote {out / 'summary.csv'} and summary.json: {len(rows) - failed} of {len(rows)} recordings"
+          + (f", {failed} failed" if failed else ""))
+    return 1 if failed else 0
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
@@ -294,6 +311,26 @@ def build_parser() -> argparse.ArgumentParser:
                             "(y up, origin on the floor below the camera)")
     track.set_defaults(func=_cmd_track)
 
+    batch = sub.add_parser(
+        "batch", help="track many recordings on a Dask cluster, with a summary",
+        description="Track every recording in the sources (recordings, folders searched for them, "
+        "or files convert reads, converted on the way) into one result per recording in --out "
+        "(NAME.result.npz, as track writes), and write summary.csv and summary.json there. A "
+        "recording already tracked from the same input with the same parameters is skipped, so a "
+        "stopped batch resumes; one that fails is reported and the others go on (exit status "
+        "1).")  # fmt: skip
+    batch.add_argument("sources", nargs="+", metavar="SRC")
+    batch.add_argument("--out", required=True, metavar="DIR", help="folder for the results and summary")
+    batch.add_argument("--workers", type=int, metavar="N",
+                       help="a local cluster of N worker processes (default: one per core)")
+    batch.add_argument("--scheduler", metavar="ADDRESS",
+                       help="use the Dask scheduler at ADDRESS (tcp://host:8786) instead; its "
+                            "workers must see the same paths")
+    batch.add_argument("--params", help="parameter JSON (any subset of the tree)")
+    batch.add_argument("--camera", choices=("auto", "upright"), default="auto", help="as for track")
+    batch.add_argument("--quiet", action="store_true", help="no progress, only a line per recording")
+    batch.set_defaults(func=_cmd_batch)
+
     ev = sub.add_parser("evaluate", help="joint errors of a result against ground truth")
     ev.add_argument("result")
     ev.add_argument("recording")
@@ -354,12 +391,12 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        args.func(args)
+        status = args.func(args)
     except (UserError, RecordingError, ResultError, EvaluationError, OpenGLUnavailable, FormatError,
             ExportError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return 0
+    return status or 0
 
 
 if __name__ == "__main__":

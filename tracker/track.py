@@ -12,10 +12,14 @@ import numpy as np
 from tracker.io.export.csv import joints_csv
 from tracker.io.recording import Recording
 from tracker.io.results import TrackResult
-from tracker.observe.camera_setup import CameraSetup, turn_matrix, turned_recording
+from tracker.observe.camera_setup import CameraSetup, estimate_setup, turn_matrix, turned_recording
 from tracker.params import TrackerParams
 from tracker.result import FrameResult, ResultWriter
 from tracker.tracker import Tracker
+
+MIN_CAMERA_HEIGHT_M = 0.2  # `--camera auto` takes a floor found nearer than this for none
+CAMERAS = ("auto", "upright")
+"""`--camera`: auto finds the floor in the first frames; upright takes the images as they are."""
 
 
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
@@ -62,6 +66,28 @@ def track_with_setup(rec: Recording, params: TrackerParams, setup: CameraSetup,
     extras = {k: (v @ back).astype(np.float32) if k == "joints_raw" else v for k, v in result.extras.items()}
     extras.update(camera_turns=np.array(turns), floor_plane=setup.floor_plane)
     return replace(result, joints=(result.joints @ back).astype(np.float32), extras=extras)
+
+
+def find_setup(rec: Recording, params: TrackerParams, camera: str) -> CameraSetup | None:
+    """The camera set-up `track --camera auto` tracks with (None for "upright", or where no
+    floor is found, or one nearer than MIN_CAMERA_HEIGHT_M, which is some other surface)."""
+    if camera not in CAMERAS:
+        raise ValueError(f"camera {camera!r}: choose from {', '.join(CAMERAS)}")
+    if camera == "upright":
+        return None
+    setup = estimate_setup((rec.frame(i) for i in range(len(rec))), params=params.preprocess)
+    if setup is not None and setup.height_m < MIN_CAMERA_HEIGHT_M:
+        return None
+    return setup
+
+
+def track_as_set_up(rec: Recording, params: TrackerParams, setup: CameraSetup | None,
+                    on_frame: Callable[[FrameResult, float], None] | None = None) -> TrackResult:
+    """What `track` writes for `rec`: turned back first where `setup` says the camera is turned
+    (track_with_setup), else tracked as it is. `batch` tracks each recording through this too."""
+    if setup is not None and setup.quarter_turns:
+        return track_with_setup(rec, params, setup, on_frame=on_frame)
+    return track_recording(rec, params, on_frame=on_frame)
 
 
 def floor_frame_csv(rec: Recording, result: TrackResult, setup: CameraSetup) -> str:
