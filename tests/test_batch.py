@@ -17,6 +17,7 @@ import pytest
 from helpers import RECORDINGS
 
 from tracker.__main__ import main
+from tracker.batch import progress
 from tracker.batch.sources import BatchInputError, done_summary, find_jobs, params_hash
 from tracker.batch.summary import FRAME_STATUSES, POOLED_NAME
 from tracker.batch.task import render_share
@@ -27,7 +28,8 @@ from tracker.params import TrackerParams
 
 NAMES = ("jumps", "reach", "walk")
 FRAMES = 3
-PARAMS = {"search": {"method": "icp"}, "init": {"fit_body": False, "limb_restarts": 0}}  # a quick start
+PARAMS = {"search": {"method": "icp"}, "init": {"fit_body": False, "limb_restarts": 0},
+          "detect": False}  # a quick start: these tests are of the batch, not of the tracker
 
 
 @pytest.fixture(scope="module")
@@ -168,6 +170,26 @@ def test_sources_are_searched_and_named(tmp_path: Path) -> None:
     (tmp_path / "empty").mkdir()
     with pytest.raises(BatchInputError, match="no recordings found"):
         find_jobs([tmp_path / "empty"], tmp_path / "out")
+
+
+def test_progress_without_a_terminal_is_plain_lines(monkeypatch, capsys) -> None:
+    monkeypatch.setattr(progress, "PROGRESS_INTERVAL_S", 0.0)
+    for quiet in (False, True):
+        stream = io.StringIO()
+        bar = progress.BatchProgress(2, quiet, stream=stream)
+        bar.frames("a", 3, total=5)
+        bar.frames("a", 2, total=5)
+        bar.finished("a: 5 frames", failed=False)
+        bar.frames("b", 4, total=10)
+        bar.close()
+        bar.frames("b", 6, total=10)  # after the end: dropped
+        lines = stream.getvalue().splitlines()
+        if quiet:
+            assert lines == []
+        else:
+            assert lines[-1].startswith("recordings 1/2, frames 9/15 of those started, ")
+            assert len(lines) == 4 and "\r" not in stream.getvalue()
+        assert capsys.readouterr().out == "a: 5 frames\n"
 
 
 def test_render_processes_share_the_cores_among_a_hosts_workers() -> None:

@@ -20,11 +20,14 @@ PROGRESS_INTERVAL_S = 5.0  # without a terminal: at most one progress line this 
 class BatchProgress:
     """Counts of recordings and frames done; `frames` and `finished` may come from any thread."""
 
-    def __init__(self, recordings: int, quiet: bool, stream: TextIO | None = None) -> None:
+    def __init__(self, recordings: int, quiet: bool, lines: bool = True,
+                 stream: TextIO | None = None) -> None:
+        """quiet: no progress; lines: a line per recording all the same (failures always)."""
         self.stream = stream or sys.stderr
-        self.quiet, self.recordings = quiet, recordings
+        self.quiet, self.lines, self.recordings = quiet, lines, recordings
         self.done_recordings = self.done_frames = self.total_frames = 0
-        self.totals: dict[str, int] = {}
+        self.started: set[str] = set()
+        self.closed = False  # events can arrive after the last recording: they are dropped
         self.lock = threading.Lock()
         self.start = self.last = time.monotonic()
         self.bars: tuple[Any, Any] | None = None
@@ -37,8 +40,10 @@ class BatchProgress:
     def frames(self, name: str, frames: int, total: int) -> None:
         """`frames` more frames of recording `name` (of `total` frames) are tracked."""
         with self.lock:
-            if name not in self.totals:
-                self.totals[name] = total
+            if self.closed:
+                return
+            if name not in self.started:
+                self.started.add(name)
                 self.total_frames += total
                 if self.bars is not None:
                     self.bars[1].total = self.total_frames
@@ -51,17 +56,21 @@ class BatchProgress:
 
     def finished(self, line: str, failed: bool) -> None:
         """One recording is done (or failed): its line, to stdout (failures to stderr)."""
+        out = sys.stderr if failed else sys.stdout
         with self.lock:
             self.done_recordings += 1
             if self.bars is not None:
                 self.bars[0].update(1)
-                self.bars[0].write(line, file=sys.stderr if failed else sys.stdout)
-            else:
-                print(line, file=sys.stderr if failed else sys.stdout, flush=True)
-                self._line()
+                if self.lines or failed:
+                    self.bars[0].write(line, file=out)
+                return
+            if self.lines or failed:
+                print(line, file=out, flush=True)
+            self._line()
 
     def close(self) -> None:
         with self.lock:
+            self.closed = True
             if self.bars is not None:
                 for bar in self.bars:
                     bar.close()

@@ -63,9 +63,10 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
 
 
 def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams, client: Any,
-              camera: str = "auto", quiet: bool = False) -> list[dict[str, Any]]:
+              camera: str = "auto", quiet: bool = False, lines: bool = True) -> list[dict[str, Any]]:
     """Track every job not done before into `out_dir` and write its summary; the summary rows
-    (outcome "tracked", "skipped" or "failed"), each failure also reported on stderr."""
+    (outcome "tracked", "skipped" or "failed"), each failure also reported on stderr. quiet: no
+    progress; lines: a line on stdout per recording tracked."""
     from distributed import as_completed
 
     digest = params_hash(params, camera)
@@ -82,7 +83,7 @@ def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams, client:
               f"tracking {len(todo)}")
     host_workers = dict(Counter(host_of(address) for address in client.scheduler_info()["workers"]))
     topic = f"tracker-batch-{uuid.uuid4().hex}"
-    progress = BatchProgress(len(todo), quiet)
+    progress = BatchProgress(len(todo), quiet, lines)
     client.subscribe_topic(topic, lambda event: progress.frames(event[1]["name"], event[1]["frames"],
                                                                 event[1]["total"]))
     futures = {client.submit(track_job, job, str(out_dir), params, camera, digest, host_workers, topic,

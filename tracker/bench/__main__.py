@@ -22,7 +22,7 @@ from tracker.params import TrackerParams
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MOTION_DIR = REPO.parent / "shared" / "motion"
 BENCHMARKS = ("render", "track", "speed", "scenes", "quality", "association", "mesh", "kinect",
-              "detect-kinect")
+              "detect-kinect", "batch")
 DEFAULT_KINECT_DIR = REPO.parent / "shared" / "realdata" / "utd_mhad_s1"
 KINECT_CONFIGS = ("ICP solver", "hill climb, combined (default)")
 
@@ -137,6 +137,18 @@ def _cmd_bench(args: argparse.Namespace) -> None:
                                              docs=docs, lag=args.skeleton_lag)
         except (DetectorError, FileNotFoundError) as exc:
             raise UserError(str(exc)) from None
+    elif args.what == "batch":
+        from tracker.batch.run import ClusterError
+        from tracker.bench.batch import run_batch_bench
+
+        counts = tuple(args.workers or (1, 2))
+        if min(counts) < 1 or args.copies < 1 or args.rounds < 1 or args.frames < 1:
+            raise UserError("--workers, --copies, --rounds and --frames take whole numbers of at least 1")
+        try:
+            result = run_batch_bench(out_dir, load_params(args.params), frames=args.frames,
+                                     copies=args.copies, rounds=args.rounds, worker_counts=counts, docs=docs)
+        except ClusterError as exc:
+            raise UserError(str(exc)) from None
     elif args.what == "speed":
         from tracker.bench.speed import CONFIGS, run_speed_bench
 
@@ -182,7 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
     options.add_argument("--out-dir", default=str(REPO / "bench_results"))
     options.add_argument("--seconds", type=float, default=1.5, help="render: time per measured case")
     options.add_argument("--frames", type=int, default=20,
-                       help="speed: frames of each recording; scenes: frames per scene; kinect: per sequence")
+                       help="speed, batch: frames of each recording; scenes: frames per scene; kinect: "
+                            "per sequence")
+    options.add_argument("--workers", action="append", type=int, metavar="N",
+                         help="batch: a local cluster of N workers (repeatable; default: 1 and 2)")
+    options.add_argument("--copies", type=int, default=2, metavar="K",
+                         help="batch: copies of each bundled recording tracked per run")
+    options.add_argument("--rounds", type=int, default=1, help="batch: runs of every worker count")
     options.add_argument("--recording", action="append",
                        help="speed: a recording to use (repeatable; default: the bundled ones); "
                             "association: a recording with ground truth (repeatable, required)")
@@ -207,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.add_argument("--model", metavar="YML",
                          help="detect-kinect: this detector (detector.yml.gz with its .json beside it) "
                               "instead of the shipped one")
-    options.add_argument("--params", help="track: parameter JSON")
+    options.add_argument("--params", help="parameter JSON (track, batch and others)")
     options.add_argument("--compare", action="store_true",
                        help="track: model-based against combined on every recording, and a plot")
     options.add_argument("--noise-seeds", type=int, default=1, metavar="K",

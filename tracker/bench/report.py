@@ -36,6 +36,7 @@ TITLES: dict[str, str] = {
     "quality": "Tracking quality: confidence, smoothing, left and right, camera set-ups",
     "kinect": "Real Kinect v1 sequences against Kinect's own skeleton",
     "detect-kinect": "Head, hand and foot detections on real Kinect v1 depth",
+    "batch": "Tracking a dataset: recordings per minute with 1 and 2 Dask workers",
 }
 """Section name -> heading; a name not listed is its own heading."""
 
