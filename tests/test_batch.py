@@ -48,20 +48,12 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    """A local cluster of two worker processes, one thread each (what `--workers 2` starts)."""
-    from distributed import LocalCluster
-
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as c:
-        yield c.scheduler_address
-
-
-@pytest.fixture(scope="module")
-def first_run(dataset: Path, cluster: str) -> tuple[int, str, str]:
-    """The batch over the folder on the cluster: (exit status, stdout, stderr)."""
+def first_run(dataset: Path) -> tuple[int, str, str]:
+    """The batch over the folder on a local cluster of two worker processes: (exit status,
+    stdout, stderr)."""
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(["batch", str(dataset / "src"), "--out", str(dataset / "out"), "--scheduler", cluster,
+        code = main(["batch", str(dataset / "src"), "--out", str(dataset / "out"), "--workers", "2",
                      "--params", str(dataset / "params.json")])  # fmt: skip
     return code, out.getvalue(), err.getvalue()
 
@@ -114,13 +106,13 @@ def test_summary_holds_each_recordings_figures_and_the_pooled_ones(dataset: Path
 
 
 def test_a_second_run_tracks_nothing(dataset: Path, first_run, capsys) -> None:
-    """Named one by one this time, on a local cluster it starts itself: the same names, so the
-    same results, all found done; nothing is written but the summary."""
+    """Named one by one this time: the same names, so the same results, all found done before
+    any cluster starts; nothing is written but the summary."""
     out = dataset / "out"
     before = {n: (out / f"{n}.result.npz").stat().st_mtime_ns for n in NAMES}
     first = json.loads((out / "summary.json").read_text())
     code = main(["batch", *(str(dataset / "src" / f"{n}.npz") for n in NAMES), "--out", str(out),
-                 "--workers", "2", "--params", str(dataset / "params.json")])  # fmt: skip
+                 "--scheduler", "tcp://127.0.0.1:1", "--params", str(dataset / "params.json")])  # fmt: skip
     assert code == 0
     assert "3 of 3 recordings already tracked with these parameters; tracking 0" in capsys.readouterr().out
     assert {n: (out / f"{n}.result.npz").stat().st_mtime_ns for n in NAMES} == before
@@ -130,6 +122,20 @@ def test_a_second_run_tracks_nothing(dataset: Path, first_run, capsys) -> None:
     for row in again["recordings"]:
         assert {k: v for k, v in row.items() if k != "outcome"} == {
             k: v for k, v in old[row["name"]].items() if k != "outcome"}
+
+
+def test_an_existing_scheduler_gets_the_work(dataset: Path, tmp_path: Path, capsys) -> None:
+    """`--scheduler` on a cluster started elsewhere (here one in this process, threads for workers:
+    quick to start); a file that fails at once is enough to see the work go there and come back."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=":0") as cluster:
+        code = main(["batch", str(dataset / "src" / "broken.npz"), "--out", str(tmp_path),
+                     "--scheduler", cluster.scheduler_address])  # fmt: skip
+    assert code == 1
+    assert capsys.readouterr().err.startswith("failed broken: Recording ")
+    [row] = json.loads((tmp_path / "summary.json").read_text())["recordings"]
+    assert row["outcome"] == "failed" and "damaged or truncated" in row["error"]
 
 
 def test_a_result_is_stale_when_its_input_or_parameters_change(dataset: Path, first_run, tmp_path) -> None:

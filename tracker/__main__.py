@@ -150,8 +150,8 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         jobs = find_jobs(args.sources, out)
         out.mkdir(parents=True, exist_ok=True)
         writable(out / "summary.json")
-        with dask_client(args.workers, args.scheduler) as client:
-            rows = run_batch(jobs, out, params, client, args.camera, args.quiet)
+        rows = run_batch(jobs, out, params, lambda: dask_client(args.workers, args.scheduler), args.camera,
+                         args.quiet)
     except (BatchInputError, ClusterError) as exc:
         raise UserError(str(exc)) from None
     except OSError as exc:

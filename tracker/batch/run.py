@@ -14,7 +14,8 @@ import logging
 import os
 import uuid
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -62,13 +63,13 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         yield client
 
 
-def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams, client: Any,
-              camera: str = "auto", quiet: bool = False, lines: bool = True) -> list[dict[str, Any]]:
-    """Track every job not done before into `out_dir` and write its summary; the summary rows
+def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams,
+              cluster: Callable[[], AbstractContextManager[Any]], camera: str = "auto", quiet: bool = False,
+              lines: bool = True) -> list[dict[str, Any]]:
+    """Track every job not done before into `out_dir` on the Dask client that `cluster()` opens
+    (only when there is something to track) and write the summary; returns the summary rows
     (outcome "tracked", "skipped" or "failed"), each failure also reported on stderr. quiet: no
     progress; lines: a line on stdout per recording tracked."""
-    from distributed import as_completed
-
     digest = params_hash(params, camera)
     rows: list[dict[str, Any]] = []
     todo: list[Job] = []
@@ -81,14 +82,27 @@ def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams, client:
     if rows and not quiet:
         print(f"{len(rows)} of {len(jobs)} recordings already tracked with these parameters; "
               f"tracking {len(todo)}")
+    if todo:
+        with cluster() as client:
+            progress = BatchProgress(len(todo), quiet, lines)
+            rows += _track_on(client, todo, out_dir, params, camera, digest, progress)
+    write_summary(out_dir, rows)
+    return rows
+
+
+def _track_on(client: Any, todo: Sequence[Job], out_dir: Path, params: TrackerParams, camera: str,
+              digest: str, progress: BatchProgress) -> list[dict[str, Any]]:
+    """One task per job on `client`; the rows as the tasks finish."""
+    from distributed import as_completed
+
     host_workers = dict(Counter(host_of(address) for address in client.scheduler_info()["workers"]))
     topic = f"tracker-batch-{uuid.uuid4().hex}"
-    progress = BatchProgress(len(todo), quiet, lines)
     client.subscribe_topic(topic, lambda event: progress.frames(event[1]["name"], event[1]["frames"],
                                                                 event[1]["total"]))
     futures = {client.submit(track_job, job, str(out_dir), params, camera, digest, host_workers, topic,
                              key=f"track-{job.name}-{uuid.uuid4().hex[:8]}", pure=False): job
                for job in todo}  # fmt: skip
+    rows = []
     try:
         for future in as_completed(futures):
             job = futures[future]
@@ -102,7 +116,6 @@ def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams, client:
         client.cancel(list(futures))  # after Ctrl-C, leave nothing running on a shared cluster
         client.unsubscribe_topic(topic)
         progress.close()
-    write_summary(out_dir, rows)
     return rows
 
 

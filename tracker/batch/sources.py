@@ -96,6 +96,8 @@ def _search(folder: Path, skip: Path) -> Iterator[tuple[Path, str]]:
     for path in sorted(folder.iterdir()):
         if path.name.startswith(".") or path.resolve() == skip:
             continue
+        if path.name.endswith(CONVERTED_SUFFIX) and path.parent.resolve() == skip:
+            continue  # an earlier run's conversion, where the output folder is the source folder
         if path.is_dir():
             yield from [(path, "png")] if _is_png_folder(path) else _search(path, skip)
         elif (fmt := _format_of(path)) is not None:

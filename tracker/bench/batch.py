@@ -10,6 +10,7 @@ bundled ones' first frames, each copied `copies` times.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import statistics
@@ -50,13 +51,15 @@ def timed_batch(src: Path, warm: Path, out: Path, params: TrackerParams, workers
         for address, job in zip(addresses, warm_jobs, strict=False):
             client.submit(_warm, str(job.source), params, workers, workers=[address], pure=False).result()
         t2 = time.perf_counter()
-        rows = run_batch(find_jobs([src], out), out, params, client, quiet=True, lines=False)
+        rows = run_batch(find_jobs([src], out), out, params, lambda: contextlib.nullcontext(client),
+                         quiet=True, lines=False)
         t3 = time.perf_counter()
     failed = [r for r in rows if r["outcome"] != "tracked"]
     if failed:
         raise RuntimeError(f"bench batch: {failed[0]['name']} was not tracked ({failed[0]['error']})")
     return {"workers": workers, "start_s": t1 - t0, "warm_up_s": t2 - t1, "seconds": t3 - t2,
-            "recordings": len(rows), "frames": sum(r["frames"] for r in rows)}  # fmt: skip
+            "recordings": len(rows), "frames": sum(r["frames"] for r in rows),
+            "load_average": os.getloadavg()[0]}  # fmt: skip
 
 
 def _warm(path: str, params: TrackerParams, workers: int) -> None:
@@ -98,7 +101,8 @@ def run_batch_bench(out_dir: Path, params: TrackerParams, frames: int = 20, copi
                      "recordings_per_min": 60.0 * mine[0]["recordings"] / seconds,
                      "frames_per_s": mine[0]["frames"] / seconds,
                      "start_s": statistics.median(r["start_s"] for r in mine),
-                     "warm_up_s": statistics.median(r["warm_up_s"] for r in mine)})  # fmt: skip
+                     "warm_up_s": statistics.median(r["warm_up_s"] for r in mine),
+                     "load_average": statistics.median(r["load_average"] for r in mine)})  # fmt: skip
     for row in rows:
         row["speedup"] = row["recordings_per_min"] / rows[0]["recordings_per_min"]
     result = {"frames_per_recording": frames, "rounds": rounds, "cores": cores,
@@ -117,12 +121,13 @@ def markdown(result: dict[str, Any]) -> str:
     lines = [f"{result['rows'][0]['recordings']} recordings of {result['frames_per_recording']} frames "
              f"(the bundled ones, copied), search {result['search_method']}, {result['cores']} cores; "
              f"median of {result['rounds']} round(s), the worker counts taking turns; each cluster "
-             "started and its workers warmed up before the clock starts.", "",
+             "started and its workers warmed up before the clock starts; the load average (1 min) "
+             "at each run's end says how busy the machine was.", "",
              "| workers | render processes each | seconds | recordings/min | frames/s | speed-up "
-             "| cluster start s | warm-up s |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+             "| cluster start s | warm-up s | load average |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for r in result["rows"]:
         lines.append(f"| {r['workers']} | {r['render_processes']} | {r['seconds']:.1f} | "
                      f"{r['recordings_per_min']:.1f} | {r['frames_per_s']:.1f} | {r['speedup']:.2f}x | "
-                     f"{r['start_s']:.1f} | {r['warm_up_s']:.1f} |")  # fmt: skip
+                     f"{r['start_s']:.1f} | {r['warm_up_s']:.1f} | {r['load_average']:.1f} |")  # fmt: skip
     return "\n".join(lines) + "\n"
