@@ -91,20 +91,7 @@ def run_batch_bench(out_dir: Path, params: TrackerParams, frames: int = 20, copi
                 print(f"round {k + 1}: {n} worker(s), {run['recordings']} recordings in "
                       f"{run['seconds']:.1f} s")
     cores = os.cpu_count() or 1
-    rows = []
-    for n in worker_counts:
-        mine = [r for r in runs if r["workers"] == n]
-        seconds = statistics.median(r["seconds"] for r in mine)
-        rows.append({"workers": n, "render_processes": render_share(params.render_processes, cores, n),
-                     "recordings": mine[0]["recordings"], "frames": mine[0]["frames"],
-                     "seconds": seconds,
-                     "recordings_per_min": 60.0 * mine[0]["recordings"] / seconds,
-                     "frames_per_s": mine[0]["frames"] / seconds,
-                     "start_s": statistics.median(r["start_s"] for r in mine),
-                     "warm_up_s": statistics.median(r["warm_up_s"] for r in mine),
-                     "load_average": statistics.median(r["load_average"] for r in mine)})  # fmt: skip
-    for row in rows:
-        row["speedup"] = row["recordings_per_min"] / rows[0]["recordings_per_min"]
+    rows = rates(runs, worker_counts, params.render_processes, cores)
     result = {"frames_per_recording": frames, "rounds": rounds, "cores": cores,
               "search_method": params.search.method, "rows": rows, "runs": runs}  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -114,6 +101,25 @@ def run_batch_bench(out_dir: Path, params: TrackerParams, frames: int = 20, copi
     if docs is not None:
         docs.write("batch", table)
     return result
+
+
+def rates(runs: list[dict[str, Any]], worker_counts: tuple[int, ...], render_processes: int,
+          cores: int) -> list[dict[str, Any]]:
+    """Per worker count, the median of its runs: seconds, recordings per minute, frames per
+    second, and the speed-up in recordings per minute over the first count."""
+    rows = []
+    for n in worker_counts:
+        mine = [r for r in runs if r["workers"] == n]
+        seconds = statistics.median(r["seconds"] for r in mine)
+        rows.append({"workers": n, "render_processes": render_share(render_processes, cores, n),
+                     "recordings": mine[0]["recordings"], "frames": mine[0]["frames"], "seconds": seconds,
+                     "recordings_per_min": 60.0 * mine[0]["recordings"] / seconds,
+                     "frames_per_s": mine[0]["frames"] / seconds,
+                     **{k: statistics.median(r[k] for r in mine)
+                        for k in ("start_s", "warm_up_s", "load_average")}})  # fmt: skip
+    for row in rows:
+        row["speedup"] = row["recordings_per_min"] / rows[0]["recordings_per_min"]
+    return rows
 
 
 def markdown(result: dict[str, Any]) -> str:
