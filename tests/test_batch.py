@@ -18,7 +18,7 @@ from helpers import RECORDINGS
 
 from tracker.__main__ import main
 from tracker.batch import progress
-from tracker.batch.sources import BatchInputError, done_summary, find_jobs, params_hash
+from tracker.batch.sources import BatchError, done_summary, find_jobs, params_hash
 from tracker.batch.summary import FRAME_STATUSES, POOLED_NAME
 from tracker.batch.task import render_share
 from tracker.evaluate.joints import evaluate
@@ -169,12 +169,12 @@ def test_sources_are_searched_and_named(tmp_path: Path) -> None:
     assert [(j.name, j.fmt) for j in jobs] == [
         ("a1_s1", "utd-mhad"), ("pngs", "png"), ("s", "stanford-tof"), ("seq_01", "stanford-eval"),
         ("x", "recording")]  # fmt: skip
-    with pytest.raises(BatchInputError, match="would both write x.result.npz"):
+    with pytest.raises(BatchError, match="would both write x.result.npz"):
         find_jobs([tmp_path / "a", tmp_path / "a" / "x.npz"], tmp_path / "out")
-    with pytest.raises(BatchInputError, match="does not exist"):
+    with pytest.raises(BatchError, match="does not exist"):
         find_jobs([tmp_path / "nothing"], tmp_path / "out")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(BatchInputError, match="no recordings found"):
+    with pytest.raises(BatchError, match="no recordings found"):
         find_jobs([tmp_path / "empty"], tmp_path / "out")
 
 

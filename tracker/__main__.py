@@ -135,8 +135,9 @@ def _cmd_track(args: argparse.Namespace) -> None:
 
 def _cmd_batch(args: argparse.Namespace) -> int:
     """Exit status 1 when any recording failed (each said on stderr), else 0."""
-    from tracker.batch.run import ClusterError, dask_client, run_batch
-    from tracker.batch.sources import BatchInputError, find_jobs
+    from tracker.batch import BatchError
+    from tracker.batch.run import dask_client, run_batch
+    from tracker.batch.sources import find_jobs
 
     if args.workers is not None and args.scheduler is not None:
         raise UserError("give --workers (a local cluster) or --scheduler (an existing one), not both.")
@@ -148,14 +149,15 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     params = load_params(args.params)
     try:
         jobs = find_jobs(args.sources, out)
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot create {out} ({exc.strerror or exc}); check the path.") from None
         writable(out / "summary.json")
         rows = run_batch(jobs, out, params, lambda: dask_client(args.workers, args.scheduler), args.camera,
                          args.quiet)
-    except (BatchInputError, ClusterError) as exc:
+    except BatchError as exc:
         raise UserError(str(exc)) from None
-    except OSError as exc:
-        raise UserError(f"cannot write {out} ({exc.strerror or exc}); check the folder.") from None
     failed = sum(r["outcome"] == "failed" for r in rows)
     print(f"wrote {out / 'summary.csv'} and summary.json: {len(rows) - failed} of {len(rows)} recordings"
           + (f", {failed} failed" if failed else ""))

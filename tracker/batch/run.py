@@ -19,6 +19,7 @@ from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
+from tracker.batch import BatchError
 from tracker.batch.progress import BatchProgress
 from tracker.batch.sources import Job, done_summary, params_hash
 from tracker.batch.summary import empty_row, write_summary
@@ -29,8 +30,8 @@ from tracker.params import TrackerParams
 WORKER_WAIT_S = 60.0  # an existing scheduler without a worker for this long is an error
 
 
-class ClusterError(RuntimeError):
-    """The cluster cannot be started or reached; the message is one sentence."""
+class ClusterError(BatchError):
+    """The cluster cannot be started or reached."""
 
 
 @contextlib.contextmanager
@@ -95,7 +96,7 @@ def _track_on(client: Any, todo: Sequence[Job], out_dir: Path, params: TrackerPa
     """One task per job on `client`; the rows as the tasks finish."""
     from distributed import as_completed
 
-    host_workers = dict(Counter(host_of(address) for address in client.scheduler_info()["workers"]))
+    host_workers = dict(Counter(host_of(address) for address in client.nthreads()))
     topic = f"tracker-batch-{uuid.uuid4().hex}"
     client.subscribe_topic(topic, lambda event: progress.frames(event[1]["name"], event[1]["frames"],
                                                                 event[1]["total"]))

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from tracker.batch import BatchError
 from tracker.io.formats import FormatError
 from tracker.io.npzfile import decode_json, read_npz
 from tracker.io.results import ResultError
@@ -40,10 +41,6 @@ _SUFFIX_FORMATS = ((RESULT_SUFFIX, None), (".npz", "recording"), (".cal.bin", "s
 None: not an input (a result, the skeleton half of a UTD-MHAD pair, anything else)."""
 
 
-class BatchInputError(ValueError):
-    """A source that cannot be part of a batch; the message is one sentence."""
-
-
 @dataclass(frozen=True)
 class Job:
     """One recording to track: `name` (posix, relative: "walk", "s1/a1_s1_t1") places its files in
@@ -64,14 +61,14 @@ class Job:
 def find_jobs(sources: Sequence[str | Path], out_dir: Path) -> list[Job]:
     """Every recording in `sources`, in the order given (a folder's in name order).
 
-    Raises BatchInputError for a source that does not exist, a file of no known format, two
+    Raises BatchError for a source that does not exist, a file of no known format, two
     recordings that would write the same result, or sources that hold no recording at all.
     """
     skip = out_dir.resolve()
     jobs: list[Job] = []
     for src in map(Path, sources):
         if not src.exists():
-            raise BatchInputError(f"{src} does not exist; check the path.")
+            raise BatchError(f"{src} does not exist; check the path.")
         if src.is_dir() and not _is_png_folder(src):
             jobs += [Job(str(path.relative_to(src).parent / _stem(path, fmt)), path, fmt)
                      for path, fmt in _search(src, skip)]  # fmt: skip
@@ -79,12 +76,12 @@ def find_jobs(sources: Sequence[str | Path], out_dir: Path) -> list[Job]:
             fmt = "png" if src.is_dir() else (_format_of(src) or _explicit_format(src))
             jobs.append(Job(_stem(src, fmt), src, fmt))
     if not jobs:
-        raise BatchInputError(f"no recordings found in {', '.join(map(str, sources))}; pass .npz "
+        raise BatchError(f"no recordings found in {', '.join(map(str, sources))}; pass .npz "
                               "recordings, folders of them or files that `convert` reads.")
     seen: dict[str, Job] = {}
     for job in jobs:
         if job.name in seen:
-            raise BatchInputError(
+            raise BatchError(
                 f"{seen[job.name].source} and {job.source} would both write {job.name}{RESULT_SUFFIX}; "
                 "rename one or track them in separate batches.")
         seen[job.name] = job
@@ -93,7 +90,11 @@ def find_jobs(sources: Sequence[str | Path], out_dir: Path) -> list[Job]:
 
 def _search(folder: Path, skip: Path) -> Iterator[tuple[Path, str]]:
     """The recordings under `folder` and their formats, in name order; `skip` is left out."""
-    for path in sorted(folder.iterdir()):
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError as exc:
+        raise BatchError(f"cannot read the folder {folder} ({exc.strerror or exc}); check it.") from None
+    for path in entries:
         if path.name.startswith(".") or path.resolve() == skip:
             continue
         if path.name.endswith(CONVERTED_SUFFIX) and path.parent.resolve() == skip:
@@ -120,7 +121,7 @@ def _explicit_format(path: Path) -> str:
     try:
         return detect_format(path)
     except FormatError as exc:
-        raise BatchInputError(str(exc).replace("pass --format", "convert it first, or name it")) from None
+        raise BatchError(str(exc).replace("pass --format", "convert it first, or name it")) from None
 
 
 def _stem(path: Path, fmt: str) -> str:

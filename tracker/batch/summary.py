@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from tracker.batch import BatchError
 from tracker.io.atomic import write_text_atomic
 from tracker.io.recording import Recording
 from tracker.io.results import TrackResult
@@ -98,8 +99,12 @@ def write_summary(out_dir: Path, rows: Sequence[dict[str, Any]]) -> tuple[Path, 
     writer.writeheader()
     writer.writerows({k: _csv_value(v) for k, v in r.items()} for r in [*rows, total])
     csv_path, json_path = out_dir / "summary.csv", out_dir / "summary.json"
-    write_text_atomic(csv_path, text.getvalue())
-    write_text_atomic(json_path, json.dumps({"recordings": list(rows), "pooled": total}, indent=1) + "\n")
+    try:
+        write_text_atomic(csv_path, text.getvalue())
+        write_text_atomic(json_path, json.dumps({"recordings": list(rows), "pooled": total}, indent=1) + "\n")
+    except OSError as exc:
+        raise BatchError(f"cannot write the summary in {out_dir} ({exc.strerror or exc}); check the "
+                         "folder.") from None
     return csv_path, json_path
 
 

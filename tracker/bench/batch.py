@@ -46,7 +46,7 @@ def timed_batch(src: Path, warm: Path, out: Path, params: TrackerParams, workers
     t0 = time.perf_counter()
     with dask_client(workers) as client:
         t1 = time.perf_counter()
-        addresses = list(client.scheduler_info()["workers"])
+        addresses = list(client.nthreads())
         warm_jobs = find_jobs([warm], out / "warm")[: len(addresses)]
         for address, job in zip(addresses, warm_jobs, strict=False):
             client.submit(_warm, str(job.source), params, workers, workers=[address], pure=False).result()
