@@ -198,9 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "per sequence")
     options.add_argument("--workers", action="append", type=int, metavar="N",
                          help="batch: a local cluster of N workers (repeatable; default: 1 and 2)")
-    options.add_argument("--copies", type=int, default=2, metavar="K",
+    options.add_argument("--copies", type=int, default=1, metavar="K",
                          help="batch: copies of each bundled recording tracked per run")
-    options.add_argument("--rounds", type=int, default=1, help="batch: runs of every worker count")
+    options.add_argument("--rounds", type=int, default=2,
+                         help="batch: runs of every worker count, taking turns")
     options.add_argument("--recording", action="append",
                        help="speed: a recording to use (repeatable; default: the bundled ones); "
                             "association: a recording with ground truth (repeatable, required)")

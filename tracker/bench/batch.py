@@ -1,11 +1,12 @@
 """`bench batch`: recordings per minute of `python -m tracker batch` on local clusters of 1 and 2
-workers (or other counts), measured side by side: in each round every worker count tracks the
-same recordings, the order of the counts turned round from one round to the next.
+workers (or other counts), measured side by side: every cluster is started first, then in each
+round every worker count tracks the same recordings, taking turns (the order turned round from
+one round to the next), so that a machine whose load changes weighs on all counts alike.
 
-Each cluster is started and every worker warmed up (one short recording each: imports, the
-compiled solver, the body mesh, the GL context) before the clock starts, so the figure is the
-rate of a long batch; the start and the warm-up are reported beside it. The recordings are the
-bundled ones' first frames, each copied `copies` times.
+Every worker is warmed up (one short recording each: imports, the compiled solver, the body
+mesh, the GL context) before the clock starts, so the figure is the rate of a long batch; the
+start and the warm-up are reported beside it. The recordings are the bundled ones' first
+frames, each copied `copies` times.
 """
 
 from __future__ import annotations
@@ -40,26 +41,31 @@ def make_recordings(folder: Path, frames: int, copies: int) -> None:
                            r.amplitude, r.gt_joints, r.gt_joint_names)  # fmt: skip
 
 
-def timed_batch(src: Path, warm: Path, out: Path, params: TrackerParams, workers: int) -> dict[str, Any]:
-    """One batch of the recordings in `src` on a fresh local cluster of `workers`, timed after the
-    cluster's start and a warm-up recording on each worker."""
+def warmed_cluster(stack: contextlib.ExitStack, warm: Path, params: TrackerParams,
+                   workers: int) -> tuple[Any, dict[str, float]]:
+    """A local cluster of `workers`, held open by `stack`, each worker warmed up by one short
+    recording; the client and the seconds the start and the warm-up took."""
     t0 = time.perf_counter()
-    with dask_client(workers) as client:
-        t1 = time.perf_counter()
-        addresses = list(client.nthreads())
-        warm_jobs = find_jobs([warm], out / "warm")[: len(addresses)]
-        for address, job in zip(addresses, warm_jobs, strict=False):
-            client.submit(_warm, str(job.source), params, workers, workers=[address], pure=False).result()
-        t2 = time.perf_counter()
-        rows = run_batch(find_jobs([src], out), out, params, lambda: contextlib.nullcontext(client),
-                         quiet=True, lines=False)
-        t3 = time.perf_counter()
+    client = stack.enter_context(dask_client(workers))
+    t1 = time.perf_counter()
+    sources = sorted(warm.glob("*.npz"))
+    for k, address in enumerate(client.nthreads()):
+        path = str(sources[k % len(sources)])
+        client.submit(_warm, path, params, workers, workers=[address], pure=False).result()
+    return client, {"start_s": t1 - t0, "warm_up_s": time.perf_counter() - t1}
+
+
+def timed_batch(client: Any, src: Path, out: Path, params: TrackerParams) -> dict[str, Any]:
+    """The seconds one batch of the recordings in `src` takes on `client`'s cluster."""
+    t0 = time.perf_counter()
+    rows = run_batch(find_jobs([src], out), out, params, lambda: contextlib.nullcontext(client),
+                     quiet=True, lines=False)
+    seconds = time.perf_counter() - t0
     failed = [r for r in rows if r["outcome"] != "tracked"]
     if failed:
         raise RuntimeError(f"bench batch: {failed[0]['name']} was not tracked ({failed[0]['error']})")
-    return {"workers": workers, "start_s": t1 - t0, "warm_up_s": t2 - t1, "seconds": t3 - t2,
-            "recordings": len(rows), "frames": sum(r["frames"] for r in rows),
-            "load_average": os.getloadavg()[0]}  # fmt: skip
+    return {"seconds": seconds, "recordings": len(rows), "frames": sum(r["frames"] for r in rows),
+            "load_average": os.getloadavg()[0]}
 
 
 def _warm(path: str, params: TrackerParams, workers: int) -> None:
@@ -72,22 +78,24 @@ def _warm(path: str, params: TrackerParams, workers: int) -> None:
     track_recording(load_recording(path).first(WARM_FRAMES), replace(params, render_processes=share))
 
 
-def run_batch_bench(out_dir: Path, params: TrackerParams, frames: int = 20, copies: int = 2,
-                    rounds: int = 1, worker_counts: tuple[int, ...] = (1, 2),
+def run_batch_bench(out_dir: Path, params: TrackerParams, frames: int = 20, copies: int = 1,
+                    rounds: int = 2, worker_counts: tuple[int, ...] = (1, 2),
                     docs: DocsTarget | None = None) -> dict[str, Any]:
     """Recordings per minute for each worker count (the median over `rounds`) and the speed-up
     over the first count; writes batch.json into `out_dir` and prints a table (with `docs`, also
     into the "batch" section of that benchmarks file)."""
     runs: list[dict[str, Any]] = []
-    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp, contextlib.ExitStack() as stack:
         src, warm = Path(tmp) / "recordings", Path(tmp) / "warm"
         make_recordings(src, frames, copies)
         make_recordings(warm, WARM_FRAMES, 1)
+        clusters = {n: warmed_cluster(stack, warm, params, n) for n in worker_counts}
         for k in range(rounds):
-            order = worker_counts if k % 2 == 0 else worker_counts[::-1]
-            for n in order:
-                run = timed_batch(src, warm, Path(tmp) / f"out_{k}_{n}", params, n)
-                runs.append({"round": k, **run})
+            for n in worker_counts if k % 2 == 0 else worker_counts[::-1]:
+                client, setup = clusters[n]
+                run = {"round": k, "workers": n, **setup,
+                       **timed_batch(client, src, Path(tmp) / f"out_{k}_{n}", params)}  # fmt: skip
+                runs.append(run)
                 print(f"round {k + 1}: {n} worker(s), {run['recordings']} recordings in "
                       f"{run['seconds']:.1f} s")
     cores = os.cpu_count() or 1
@@ -126,9 +134,9 @@ def markdown(result: dict[str, Any]) -> str:
     """The table of worker counts, rates and speed-up, with what was measured above it."""
     lines = [f"{result['rows'][0]['recordings']} recordings of {result['frames_per_recording']} frames "
              f"(the bundled ones, copied), search {result['search_method']}, {result['cores']} cores; "
-             f"median of {result['rounds']} round(s), the worker counts taking turns; each cluster "
-             "started and its workers warmed up before the clock starts; the load average (1 min) "
-             "at each run's end says how busy the machine was.", "",
+             f"median of {result['rounds']} round(s), the worker counts taking turns on clusters "
+             "started and warmed up before the clock starts; the load average (1 min) at each "
+             "run's end says how busy the machine was.", "",
              "| workers | render processes each | seconds | recordings/min | frames/s | speed-up "
              "| cluster start s | warm-up s | load average |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
