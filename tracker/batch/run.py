@@ -79,7 +79,7 @@ def run_batch(jobs: Sequence[Job], out_dir: Path, params: TrackerParams,
         if row is None:
             todo.append(job)
         else:
-            rows.append({**row, "outcome": "skipped"})
+            rows.append({**row, "outcome": "skipped", "source": str(job.source)})  # where it is now
     if rows and not quiet:
         print(f"{len(rows)} of {len(jobs)} recordings already tracked with these parameters; "
               f"tracking {len(todo)}")
