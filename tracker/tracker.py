@@ -56,22 +56,18 @@ def unexplained_fraction(residual: np.ndarray, truncation: float) -> float:
     return float(bad.sum() / max(int(present.sum()), 1))
 
 
-# The body fit's trials: overall size, then arm and leg lengths and limb girths, a step either way.
+# The body fit's trials: overall size, then arm and leg lengths, a step either way.
 _FIT_TRIALS: tuple[tuple[str, float], ...] = (
     ("scale", 0.95), ("scale", 1.05), ("arms", 0.92), ("arms", 1.08), ("legs", 0.94), ("legs", 1.06),
-    ("girth", 0.9), ("girth", 1.1),
 )
 
 
 def _fit_shape(shape: BodyShape, kind: str, factor: float) -> BodyShape:
-    """One body-fit trial's shape: `shape` scaled overall, its arms' or legs' lengths, or its
-    limbs' girths."""
+    """One body-fit trial's shape: `shape` scaled overall, or its arms or legs."""
     if kind == "scale":
         return shape.scaled(factor)
     if kind == "arms":
         return shape.with_limbs(arm_factor=factor)
-    if kind == "girth":
-        return shape.with_limb_girths(factor)
     return shape.with_limbs(leg_factor=factor)
 
 
@@ -620,13 +616,9 @@ class Tracker:
         the start's best pose, which many candidates had competed for, and the body stayed the
         size the measured height gave (10% short on the benchmark's subject, ankles 13 cm off).
         Arms and legs take one step each way: from a start with an arm wrong, more steps made
-        it 17% long. Limb girths only with the solver (with them the twenty-recording loop went
-        0.921 -> 0.934 P@10cm); the climb's fit with them lost 1.4 points over the benchmark
-        (docs/experiments.md)."""
+        it 17% long."""
         fit = self._local(2, 0.5, self.params.search.limb_poses, end_moves=False)
         for kind, factor in _FIT_TRIALS:
-            if kind == "girth" and not self._icp:
-                continue
             steps = self.params.solver.fit_scale_steps if self._icp and kind == "scale" else 1
             for _ in range(steps):  # on while it helps
                 previous_model = self.model

@@ -11,8 +11,6 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 
 DEFAULT_HEIGHT_M = 1.75
-LIMB_GIRTHS = ("upper_arm_girth", "forearm_girth", "wrist_girth", "thigh_girth", "knee_girth", "calf_girth",
-               "ankle_girth")
 
 
 @dataclass(frozen=True)
@@ -71,10 +69,6 @@ class BodyShape:
             thigh=self.thigh * leg_factor,
             shin=self.shin * leg_factor,
         )
-
-    def with_limb_girths(self, factor: float) -> BodyShape:
-        """Arm and leg girths scaled (a slimmer or stockier build at the same height)."""
-        return replace(self, **{name: getattr(self, name) * factor for name in LIMB_GIRTHS})
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), sort_keys=True)
