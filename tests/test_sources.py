@@ -14,8 +14,16 @@ import pytest
 from helpers import wait_until
 
 from tracker.io.realsense import RealSenseDevice, realsense_source
-from tracker.io.recording import Intrinsics, save_recording
-from tracker.io.sources import DeviceFrame, LiveSource, PngFolderSource, RecordingSource, SourceError
+from tracker.io.recording import Intrinsics, load_recording, save_recording
+from tracker.io.sources import (
+    DeviceFrame,
+    LiveSource,
+    PngFolderSource,
+    RecordingSource,
+    ReplayDevice,
+    SourceError,
+    replay_source,
+)
 
 CAMERA = Intrinsics(100.0, 101.0, 3.5, 2.5, 8, 6)
 
@@ -205,3 +213,74 @@ def test_realsense_without_pyrealsense2_says_how_to_install_it(monkeypatch: pyte
     monkeypatch.setitem(sys.modules, "pyrealsense2", None)  # makes `import pyrealsense2` fail
     with pytest.raises(SourceError, match=r"pip install 'tofmocap\[realsense\]'"):
         realsense_source()
+
+
+def replay_of(frames: int, fps: float, tmp_path: Path):
+    """A recording of `frames` distinct frames (frame i holds i + 1 mm) at `fps`, loaded back."""
+    depth = (np.arange(frames, dtype=np.uint16) + 1)[:, None, None] * np.ones((1, 6, 8), np.uint16)
+    save_recording(tmp_path / "r.npz", depth, CAMERA, np.arange(frames) / fps + 5.0,
+                   {"sensor": "x", "fps": fps, "source": "t"})  # fmt: skip
+    return load_recording(tmp_path / "r.npz")
+
+
+def test_replay_hands_each_frame_over_at_its_time(tmp_path: Path) -> None:
+    recording = replay_of(8, 40.0, tmp_path)
+    source = replay_source(recording, queue_size=8)
+    start = time.monotonic()
+    frames = list(source)
+    source.close()
+    assert [f.index for f in frames] == list(range(8)) and source.dropped == 0
+    assert [f.time for f in frames] == pytest.approx(list(recording.timestamps))
+    assert [f.depth[0, 0] for f in frames] == pytest.approx([(i + 1) / 1000 for i in range(8)])
+    # Never before its time on the wall clock (a loaded machine can only make it later).
+    late = [f.received - start - (f.time - 5.0) for f in frames]
+    assert min(late) > -0.005 and frames[-1].received - start >= 7 / 40 - 0.005
+
+
+def test_replay_at_twice_the_speed_takes_half_the_time(tmp_path: Path) -> None:
+    source = replay_of(9, 20.0, tmp_path)
+    live = LiveSource(ReplayDevice(source, speed=2.0), queue_size=16)
+    frames = list(live)
+    live.close()
+    assert len(frames) == 9
+    assert frames[-1].received - frames[0].received >= 8 / 40 - 0.005  # 0.2 s, not 0.4 s
+    assert frames[-1].time - frames[0].time == pytest.approx(0.4)  # the recording's own times
+
+
+def test_a_slow_consumer_gets_the_newest_frames_and_the_rest_are_counted_dropped(tmp_path: Path) -> None:
+    source = replay_of(30, 200.0, tmp_path)
+    live = replay_source(source, queue_size=2)
+    taken = []
+    while not live.ended:
+        frame = live.latest(timeout=0.5)
+        if frame is not None:
+            taken.append(frame.index)
+            time.sleep(0.04)  # a tracker slower than the camera: about 8 frame periods each
+    live.close()
+    assert taken[-1] == 29  # the last frame always comes through
+    assert taken == sorted(set(taken)) and len(taken) < 15  # in order, most passed over
+    assert live.frames_read == 30 and live.dropped == 30 - len(taken)
+
+
+def test_replay_ends_after_the_last_frame_or_loops_on_with_later_times(tmp_path: Path) -> None:
+    recording = replay_of(3, 100.0, tmp_path)
+    device = ReplayDevice(recording)
+    device.start()
+    assert [device.read().time for _ in range(3)] == pytest.approx([5.0, 5.01, 5.02])
+    assert device.read() is None and device.read() is None
+    looping = ReplayDevice(recording, loop=True)
+    looping.start()
+    got = [looping.read() for _ in range(7)]
+    assert [g.time for g in got] == pytest.approx([5.0, 5.01, 5.02, 5.03, 5.04, 5.05, 5.06])
+    assert [int(g.depth_mm[0, 0]) for g in got] == [1, 2, 3, 1, 2, 3, 1]
+    with pytest.raises(SourceError, match="replay speed must be a number above 0"):
+        ReplayDevice(recording, speed=0.0)
+
+
+def test_closing_a_replay_ends_a_read_waiting_for_a_late_frame(tmp_path: Path) -> None:
+    save_recording(tmp_path / "gap.npz", np.ones((2, 6, 8), np.uint16), CAMERA, [0.0, 100.0],
+                   {"sensor": "x", "fps": 1, "source": "t"})  # fmt: skip
+    live = replay_source(tmp_path / "gap.npz")
+    assert live.latest(timeout=5.0).index == 0
+    live.close(timeout=0.1)  # the read waits 100 s for frame 1 unless stop() ends it
+    assert wait_until(lambda: not live.reading, 30) and live.frames_read == 1

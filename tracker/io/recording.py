@@ -108,6 +108,8 @@ class Frame:
     depth: (H, W) float32 z-depth in metres, 0 where the sensor had no return.
     gt_joints: (16, 3) float32 metres in JOINT_NAMES order, NaN where unknown; None when the
     recording has no ground truth.
+    received: time.monotonic() when a live source got the frame from its device (what latency is
+    measured from); None for frames read from files.
     """
 
     index: int
@@ -116,6 +118,7 @@ class Frame:
     time: float
     amplitude: np.ndarray | None = None
     gt_joints: np.ndarray | None = None
+    received: float | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -3,14 +3,17 @@
 A consumer (the tracker loop, the web app) iterates a source or, for a live camera, asks for
 `latest()`. A live camera is read on its own thread into a small queue that drops the oldest
 frame when full, so a slow consumer sees the newest frames and a slow or hung device never
-blocks the consumer longer than the timeout it passes.
+blocks the consumer longer than the timeout it passes. `ReplayDevice` plays a recording as such a
+camera (at its own rate on the wall clock), so the live path can be run and tested without one.
 """
 
 from __future__ import annotations
 
+import math
 import queue
 import threading
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -91,7 +94,11 @@ class LiveSource:
 
     `latest(timeout)` gives the newest frame not yet handed out, waiting at most `timeout`
     seconds; iterating yields frames until the device ends or the source is closed. Errors the
-    device raises on its thread come back as SourceError from the next call.
+    device raises on its thread come back as SourceError from the next call (or at the end of an
+    iteration). `frames_read` counts
+    the frames the device delivered and `dropped` those of them never handed out (pushed out of
+    the full queue, or passed over by `latest` for a newer one). `tap`, when set, sees every
+    frame as the device delivers it, on the reading thread (a recorder keeps them all).
     """
 
     def __init__(self, device: DepthDevice, queue_size: int = 2) -> None:
@@ -102,6 +109,8 @@ class LiveSource:
         self._error: BaseException | None = None
         self._ended = False
         self.dropped = 0
+        self.frames_read = 0
+        self.tap: Callable[[DeviceFrame], None] | None = None
         self._thread = threading.Thread(target=self._run, name="depth-device", daemon=True)
         self._thread.start()
 
@@ -125,14 +134,20 @@ class LiveSource:
                 got = self.device.read()
                 if got is None:
                     break
+                received = time.monotonic()
+                tap = self.tap
+                if tap is not None:
+                    tap(got)
                 frame = Frame(
                     index=index,
                     depth=np.asarray(got.depth_mm, dtype=np.float32) * np.float32(0.001),
                     intrinsics=self.intrinsics,
                     time=float(got.time),
                     amplitude=got.amplitude,
+                    received=received,
                 )
                 index += 1
+                self.frames_read = index
                 if not self._stop.is_set():
                     self._put(frame)
         except Exception as exc:  # the device's own errors, reported to the consumer
@@ -149,6 +164,8 @@ class LiveSource:
                 if item is None:
                     self._ended = True
                     break
+                if newest is not None:
+                    self.dropped += 1
                 newest = item
                 item = self._queue.get_nowait()
         except queue.Empty:
@@ -168,13 +185,70 @@ class LiveSource:
         return self._ended
 
     def __iter__(self) -> Iterator[Frame]:
+        """The queued frames in order (the queue's own dropping is all that skips any)."""
         while not self._ended and not self._stop.is_set():
-            frame = self.latest(timeout=0.5)
-            if frame is not None:
-                yield frame
+            try:
+                item = self._queue.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if item is None:
+                self._ended = True
+                if self._error is not None:
+                    raise SourceError(f"the depth camera failed: {self._error}") from self._error
+                return
+            yield item
 
     def close(self, timeout: float = 1.0) -> None:
         """Stop reading and the device; waits at most `timeout` s for a hung device's thread."""
         self._stop.set()
         self._thread.join(timeout)
         self.device.stop()
+
+
+class ReplayDevice:
+    """A recording played as a depth camera: frame i is handed over when its timestamp comes round
+    on the wall clock (divided by `speed`), however slow the consumer, so a LiveSource around it
+    drops frames as it would for a real camera. With `loop` it starts over after the last frame,
+    its times going on one frame period later, as a camera's do; without, it ends there."""
+
+    def __init__(self, recording: Recording, speed: float = 1.0, loop: bool = False) -> None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise SourceError(f"the replay speed must be a number above 0, not {speed}.")
+        self.recording, self.speed, self.loop = recording, speed, loop
+        n = len(recording)
+        period = recording.duration / (n - 1) if n > 1 else 1.0 / recording.fps
+        self._cycle = recording.duration + (period if math.isfinite(period) else 1.0)
+        self._stopped = threading.Event()
+        self._next = 0
+        self._start = 0.0
+
+    def start(self) -> Intrinsics:
+        """Start the clock at the first frame; returns the recording's intrinsics."""
+        self._stopped.clear()
+        self._next, self._start = 0, time.monotonic()
+        return self.recording.intrinsics
+
+    def read(self) -> DeviceFrame | None:
+        """The next frame, at its time; None after the last (without loop) or once stopped."""
+        rec = self.recording
+        cycle, i = divmod(self._next, len(rec))
+        if cycle and not self.loop:
+            return None
+        t = float(rec.timestamps[i]) + cycle * self._cycle
+        due = self._start + (t - float(rec.timestamps[0])) / self.speed
+        if self._stopped.wait(max(0.0, due - time.monotonic())):
+            return None
+        self._next += 1
+        return DeviceFrame(rec.depth[i], t, None if rec.amplitude is None else rec.amplitude[i])
+
+    def stop(self) -> None:
+        """End a read waiting for its frame's time."""
+        self._stopped.set()
+
+
+def replay_source(recording: Recording | str | Path, speed: float = 1.0, loop: bool = False,
+                  queue_size: int = 2) -> LiveSource:
+    """A LiveSource playing a recording (or a recording file) as a camera, see ReplayDevice."""
+    if not isinstance(recording, Recording):
+        recording = load_recording(recording)
+    return LiveSource(ReplayDevice(recording, speed, loop), queue_size=queue_size)
