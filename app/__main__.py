@@ -1,8 +1,10 @@
-"""`python -m app [RECORDING] [--host 127.0.0.1] [--port 8080]`: the live debugger in the browser.
+"""`python -m app [RECORDING] [--host 127.0.0.1] [--port 8080] [--live replay|realsense]`: the live
+debugger in the browser.
 
 Tracks the recording (a bundled one when none is given) in a background worker while the page
 shows the depth point cloud, the fitted body, the hypotheses and the detections; the tracker's
-parameters can be changed while it runs. Serves on loopback only unless --host says otherwise;
+parameters can be changed while it runs. With --live it tracks a camera (or a recording played
+as one) instead, newest frame first. Serves on loopback only unless --host says otherwise;
 works offline (the viewer ships inside the viser wheel).
 """
 
@@ -31,6 +33,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--coarse-mesh", action="store_true",
                    help="show the tracking mesh instead of building the finer display mesh (saves ~15 s CPU)")
     p.add_argument("--out-dir", default=str(STATIC), help="where exports go (default: static/)")
+    p.add_argument("--live", choices=("replay", "realsense"),
+                   help="track a live source instead: 'replay' plays RECORDING as a camera (looping, at its "
+                        "own rate), 'realsense' reads a RealSense camera (pip install 'tofmocap[realsense]')")
     return p.parse_args(argv)
 
 
@@ -40,26 +45,39 @@ def main(argv: list[str] | None = None) -> int:
     from tracker.params import TrackerParams
 
     try:
-        recording = load_recording(args.recording)
         params = TrackerParams.from_json(Path(args.params).read_text()) if args.params else TrackerParams()
+        if args.live:
+            from app.live import open_live
+
+            live = open_live(args.live, args.recording)
+        else:
+            recording = load_recording(args.recording)
     except OSError as exc:
         print(f"error: cannot read parameters file '{args.params}' ({exc.strerror}); check the path.",
               file=sys.stderr)  # fmt: skip
         return 2
-    except (RecordingError, ValueError) as exc:
+    except (RecordingError, ValueError) as exc:  # SourceError is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 2
     import viser
 
     from app.debugger import Debugger
+    from app.live import LiveDebugger
     from app.session import Session
 
     server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
-    debugger = Debugger(
-        server, Session(recording, params), fine_mesh=not args.coarse_mesh, autoplay=not args.paused,
-        fps=args.fps, static_dir=Path(args.out_dir),
-    )  # fmt: skip
-    print(f"serving {args.recording} at http://{args.host}:{server.get_port()}", flush=True)
+    if args.live:
+        debugger: Debugger | LiveDebugger = LiveDebugger(
+            server, live, params, fine_mesh=not args.coarse_mesh, static_dir=Path(args.out_dir)
+        )
+        what = f"live {live.name}"
+    else:
+        debugger = Debugger(
+            server, Session(recording, params), fine_mesh=not args.coarse_mesh, autoplay=not args.paused,
+            fps=args.fps, static_dir=Path(args.out_dir),
+        )  # fmt: skip
+        what = args.recording
+    print(f"serving {what} at http://{args.host}:{server.get_port()}", flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # stop cleanly on kill as on Ctrl-C
     try:
         while True:

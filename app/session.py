@@ -70,6 +70,13 @@ class ResultStore:
                 del self._items[i]
             self.version += 1
 
+    def drop_before(self, index: int) -> None:
+        """Forget the results of every frame before `index` (a live view keeps the recent ones)."""
+        with self._lock:
+            for i in [i for i in self._items if i < index]:
+                del self._items[i]
+            self.version += 1
+
     def items(self) -> list[Stored]:
         """A snapshot of every stored result, in frame order."""
         with self._lock:
