@@ -28,7 +28,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: loopback only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
     p.add_argument("--params", help="tracker parameters JSON to start with (see python -m tracker track)")
-    p.add_argument("--fps", type=float, default=None, help="playback rate (default: the recording's)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="playback rate, or with --live replay the camera's (default: the recording's)")
     p.add_argument("--paused", action="store_true", help="start paused on the first frame")
     p.add_argument("--coarse-mesh", action="store_true",
                    help="show the tracking mesh instead of building the finer display mesh (saves ~15 s CPU)")
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.live:
             from app.live import open_live
 
-            live = open_live(args.live, args.recording)
+            live = open_live(args.live, args.recording, args.fps)
         else:
             recording = load_recording(args.recording)
     except OSError as exc:

@@ -19,6 +19,7 @@ that file under "Open a recording" switches the page to the recorded debugger to
 
 from __future__ import annotations
 
+import math
 import os
 import statistics
 import threading
@@ -59,17 +60,21 @@ class LiveInput:
     meta: dict[str, Any]
 
 
-def open_live(kind: str, recording: str | Path | None = None, speed: float = 1.0) -> LiveInput:
-    """Start the live source `kind`: "replay" plays `recording` as a camera, looping at its own
-    rate times `speed`; "realsense" opens the first RealSense camera. SourceError or
-    RecordingError, one sentence, when it cannot start."""
+def open_live(kind: str, recording: str | Path | None = None, fps: float | None = None) -> LiveInput:
+    """Start the live source `kind`: "replay" plays `recording` as a camera, looping, at its own
+    rate or `fps`; "realsense" opens the first RealSense camera. SourceError or RecordingError,
+    one sentence, when it cannot start."""
     if kind == "replay":
         if recording is None:
             raise SourceError("--live replay needs a recording to play.")
+        if fps is not None and not fps > 0:
+            raise SourceError(f"the replay's rate must be above 0 frames/s, not {fps}.")
         rec = load_recording(recording)
+        rate = fps or rec.fps
         name = f"replay of {Path(recording).name}"
-        meta = {"sensor": str(rec.meta.get("sensor", "unknown")), "fps": rec.fps * speed,
+        meta = {"sensor": str(rec.meta.get("sensor", "unknown")), "fps": rate,
                 "source": f"live capture of a {name}"}  # fmt: skip
+        speed = rate / rec.fps if math.isfinite(rec.fps) else 1.0  # one frame has no rate of its own
         return LiveInput(replay_source(rec, speed=speed, loop=True), name, meta)
     if kind == "realsense":
         from tracker.io.realsense import realsense_source
