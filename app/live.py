@@ -70,11 +70,12 @@ def open_live(kind: str, recording: str | Path | None = None, fps: float | None 
         if fps is not None and not fps > 0:
             raise SourceError(f"the replay's rate must be above 0 frames/s, not {fps}.")
         rec = load_recording(recording)
-        rate = fps or rec.fps
+        own = rec.fps if math.isfinite(rec.fps) else 1.0  # one frame has no rate: one a second
+        rate = fps or own
         name = f"replay of {Path(recording).name}"
         meta = {"sensor": str(rec.meta.get("sensor", "unknown")), "fps": rate,
                 "source": f"live capture of a {name}"}  # fmt: skip
-        speed = rate / rec.fps if math.isfinite(rec.fps) else 1.0  # one frame has no rate of its own
+        speed = rate / own
         return LiveInput(replay_source(rec, speed=speed, loop=True), name, meta)
     if kind == "realsense":
         from tracker.io.realsense import realsense_source
