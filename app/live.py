@@ -88,8 +88,10 @@ def open_live(kind: str, recording: str | Path | None = None, fps: float | None 
 
 @dataclass(frozen=True, eq=False)
 class LiveFrame:
-    """A tracked live frame and when (time.monotonic()) the tracker took it and finished it."""
+    """The `number`-th tracked live frame and when (time.monotonic()) the tracker took it and
+    finished it."""
 
+    number: int
     frame: Frame
     stored: Stored
     picked: float
@@ -111,7 +113,8 @@ class LiveTracker:
 
     `latest` is the newest tracked frame; `store` the recent results (for the plots); `error`
     says why tracking stopped, if it did; `on_result` is called after each frame. Parameters
-    are read between frames, so `set_params` needs no lock.
+    are read between frames, so `set_params` needs no lock. While `paused`, frames are taken and
+    dropped untracked (a recording still gets them all, and the CPU is free for it).
     """
 
     def __init__(self, source: LiveSource, params: TrackerParams, on_result: Callable[[], None]) -> None:
@@ -120,6 +123,8 @@ class LiveTracker:
         self.latest: LiveFrame | None = None
         self.busy_index: int | None = None
         self.tracked = 0  # frames tracked so far
+        self.paused = False
+        self.skipped = 0  # frames taken and dropped while paused
         self.error: str | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-tracker", daemon=True)
@@ -153,6 +158,9 @@ class LiveTracker:
                         self.error = "the live source ended"
                         return
                     continue
+                if self.paused:
+                    self.skipped += 1
+                    continue
                 picked = time.monotonic()
                 params = self._params
                 if tracker is None:
@@ -172,7 +180,7 @@ class LiveTracker:
                 if len(kept) > KEEP_RESULTS:
                     self.store.drop_before(kept[-KEEP_RESULTS].result.estimate.index)
                 self.tracked += 1
-                self.latest = LiveFrame(frame, stored, picked, time.monotonic())
+                self.latest = LiveFrame(self.tracked, frame, stored, picked, time.monotonic())
                 self._on_result()
         except SourceError as exc:
             self.error = str(exc)
@@ -217,12 +225,13 @@ class LayerControls:
 
 class LiveDebugger:
     """The web debugger on a live source; switches to the recorded debugger when a recording is
-    opened (`playback` is that Debugger from then on)."""
+    opened (`playback` is that Debugger from then on). It sends at most `max_fps` frames a second
+    to the page, whatever the tracker's rate (a page drawing in software keeps up with few)."""
 
     def __init__(self, server: viser.ViserServer, live: LiveInput, params: TrackerParams, *,
-                 recordings_dir: Path = RECORDINGS, static_dir: Path = STATIC,
-                 fine_mesh: bool = True) -> None:  # fmt: skip
-        self.server, self.live = server, live
+                 recordings_dir: Path = RECORDINGS, static_dir: Path = STATIC, fine_mesh: bool = True,
+                 max_fps: float = 25.0) -> None:  # fmt: skip
+        self.server, self.live, self.max_fps = server, live, max_fps
         self.recordings_dir, self.static_dir, self.fine_mesh = recordings_dir, static_dir, fine_mesh
         self.playback: Debugger | None = None
         self.latencies: deque[Latency] = deque(maxlen=LATENCY_WINDOW)
@@ -249,6 +258,8 @@ class LiveDebugger:
         gui = self.server.gui
         with gui.add_folder("Live"):
             self.live_text = gui.add_markdown(f"**live: {self.live.name}**")
+            self.track_box = gui.add_checkbox("track", True, hint="off: frames are dropped untracked, "
+                                              "leaving the CPU to the camera and a recording")  # fmt: skip
             self.start_button = gui.add_button("Start recording", icon=viser.Icon.PLAYER_RECORD,
                                                hint="keep every frame the camera delivers, from now on")
             self.stop_button = gui.add_button("Stop recording", icon=viser.Icon.PLAYER_STOP, disabled=True,
@@ -262,6 +273,7 @@ class LiveDebugger:
                 "recording", self._recording_choices(), initial_value=LIVE_CHOICE,
                 hint="step through a recording (a saved capture, say); this ends the live view",
             )  # fmt: skip
+        self.track_box.on_update(lambda _: setattr(self.tracker, "paused", not self.track_box.value))
         self.start_button.on_click(lambda _: self.start_recording())
         self.stop_button.on_click(lambda _: self.stop_recording())
         self.recording_dropdown.on_update(lambda _: self._recording_chosen())
@@ -367,19 +379,20 @@ class LiveDebugger:
 
     def _run(self) -> None:
         drawn: tuple | None = None
-        last_stats = 0.0
+        last_stats = next_draw = 0.0
         while not self._closed:
-            self._wake.wait(0.25)
+            self._wake.wait(min(0.25, max(0.0, next_draw - time.monotonic())) or 0.25)
             self._wake.clear()
             latest = self.tracker.latest
             with self._lock:
                 if self._closed:
                     return
                 try:
-                    key = (id(latest), self.options, self.meshes.version)
-                    if latest is not None and key != drawn:
-                        first = drawn is None or drawn[0] != id(latest)
+                    key = (None if latest is None else latest.number, self.options, self.meshes.version)
+                    if latest is not None and key != drawn and time.monotonic() >= next_draw:
+                        first = drawn is None or drawn[0] != latest.number
                         drawn = key
+                        next_draw = time.monotonic() + 1.0 / self.max_fps
                         self._draw(latest, measure=first)
                     now = time.monotonic()
                     if now - last_stats > 0.5:
@@ -419,23 +432,25 @@ class LiveDebugger:
     def stats_line(self) -> str:
         """Latency, frames dropped, the tracker's rate, what the worker does, the recording."""
         source, tracker = self.live.source, self.tracker
-        read = source.frames_read
+        read, dropped = source.frames_read, source.dropped + tracker.skipped
         lat = self.latency()
         latency = "latency -" if lat is None else (
             f"latency **{lat.total * 1000:.0f} ms** (waiting {lat.waiting * 1000:.0f} · tracking "
             f"{lat.tracking * 1000:.0f} · drawing {lat.drawing * 1000:.0f}; median of the last "
             f"{len(self.latencies)}, arrival to sent)"
         )  # fmt: skip
-        share = f" ({100.0 * source.dropped / read:.0f}%)" if read else ""
+        share = f" ({100.0 * dropped / read:.0f}%)" if read else ""
         recent = tracker.store.items()[-10:]
         fps = len(recent) / sum(s.seconds for s in recent) if recent else 0.0
         if tracker.error is not None:
             worker = f"⚠ {tracker.error}"
         elif tracker.busy_index is not None and tracker.latest is None:
             worker = f"starting on frame {tracker.busy_index}"
+        elif tracker.paused:
+            worker = f"{tracker.tracked} tracked, paused"
         else:
             worker = f"{tracker.tracked} tracked"
         capture = self.capture
         recording = "" if capture is None else f" · ● recording {len(capture)} frames"
-        return (f"{latency} · dropped **{source.dropped}** of {read} frames{share} · tracker "
+        return (f"{latency} · dropped **{dropped}** of {read} frames{share} · tracker "
                 f"{fps:.1f} fps · {worker}{recording}")  # fmt: skip
