@@ -174,7 +174,7 @@ class TrackerParams:
     work_width: int = param(176, 64, 1280, "px", "frames wider than this are tracked reduced by a whole "
                             "factor (cost fixed whatever the sensor; joints stay in metres)")
     detect: bool = param(True, help="detect head, hands and feet each frame")
-    pipelined: bool = param(True, help="observe the next frame (preprocess, detect) on a second thread "
+    pipelined: bool = param(True, help="observe the next frame (preprocess, detect) in a second process "
                             "while this one is tracked: the same results, sooner")
     renderer: str = param("gl", help="depth renderer backend", choices=("gl", "ref"))
     render_batch: int = param(256, 1, 1024, "", "hypotheses drawn per pass")

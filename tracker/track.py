@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -15,6 +14,7 @@ from tracker.io.recording import Recording
 from tracker.io.results import TrackResult
 from tracker.observe.camera_setup import CameraSetup, estimate_setup, turn_matrix, turned_recording
 from tracker.params import TrackerParams
+from tracker.pipeline import observations
 from tracker.result import FrameResult, ResultWriter
 from tracker.tracker import Tracker
 
@@ -26,38 +26,25 @@ CAMERAS = ("auto", "upright")
 def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[FrameResult, float]]:
     """Each frame's result and the wall-clock seconds since the one before, in order.
 
-    With `params.pipelined` the next frame is observed (preprocessed, its detections found) on a
-    second thread while this one is tracked: those stages run mostly outside the interpreter
-    lock (OpenCV, numba), so a frame costs about the longer of the two halves, not their sum.
-    The results are the same: observing needs only the frames before, never the pose."""
+    With `params.pipelined` the next frame is observed (preprocessed, its detections found) in a
+    second process while this one is tracked (tracker.pipeline); the results are the same."""
     tracker = Tracker(params)
-    frames = iter(recording)
-    pool = ThreadPoolExecutor(1, thread_name_prefix="observe") if params.pipelined else None
     try:
         t = time.perf_counter()
-        if pool is None:
-            for frame in frames:
-                result = tracker.step(frame)
+        if params.pipelined:
+            for obs in observations(iter(recording), params):
+                tracker.previous = obs.pre
+                result = tracker.track(obs)
                 now = time.perf_counter()
                 yield result, now - t
                 t = now
             return
-
-        def ahead() -> Future | None:
-            frame = next(frames, None)
-            return None if frame is None else pool.submit(tracker.observe, frame)
-
-        coming = ahead()
-        while coming is not None:
-            obs = coming.result()
-            coming = ahead()
-            result = tracker.track(obs)
+        for frame in recording:
+            result = tracker.step(frame)
             now = time.perf_counter()
             yield result, now - t
             t = now
     finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
         tracker.close()
 
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -28,9 +28,9 @@ from tracker.model.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, with_limb_po
 from tracker.model.shape import BodyShape
 from tracker.model.skeleton import BODY_CHAIN, DOFS, N_DOF, PARENTS, TRUNK_PARTS, descendants
 from tracker.model.skin import skin_vertices
-from tracker.observe.detect import Detection, DetectorError, detect_frame
-from tracker.observe.preprocess import Preprocessed, hiding_surfaces, preprocess
-from tracker.observe.reduce import reduced_frame, reduction_factor
+from tracker.observation import Observation, observe
+from tracker.observe.detect import Detection
+from tracker.observe.preprocess import Preprocessed
 from tracker.params import EvidenceParams, SearchParams, TrackerParams
 from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult, Hypotheses
 from tracker.search.climb import Move, Objective, SearchResult, hill_climb, search_steps
@@ -69,22 +69,6 @@ def _fit_shape(shape: BodyShape, kind: str, factor: float) -> BodyShape:
     if kind == "arms":
         return shape.with_limbs(arm_factor=factor)
     return shape.with_limbs(leg_factor=factor)
-
-
-@dataclass(frozen=True, eq=False)
-class Observation:
-    """One frame as the tracker sees it before searching (Tracker.observe): at the working
-    resolution, preprocessed, and, with a subject in view, its detections, the surfaces that may
-    hide the body and the solver's view (ICP only)."""
-
-    frame: Frame
-    pre: Preprocessed
-    reduction: int
-    timings: dict[str, float]
-    subject: bool = False
-    detections: list[Detection] = field(default_factory=list)
-    hiding: np.ndarray | None = None
-    solver_view: SolverFrame | None = None
 
 
 class Tracker:
@@ -151,28 +135,14 @@ class Tracker:
         there (`_track`); (4) bring the detections the pose does not explain into it
         (`_associate`); (5) judge the result: its likelihood apart from the prior, the residual,
         lost or tracking, and the velocity carried to the next frame. `observe` is (1) and (2),
-        `track` the rest."""
+        `track` the rest (tracker.pipeline runs them side by side)."""
         return self.track(self.observe(frame))
 
     def observe(self, frame: Frame) -> Observation:
-        """What the frame shows before any pose is searched: it needs the previous observation,
-        never the pose, so the next frame can be observed while this one is tracked (on another
-        thread: tracker.track.track_frames). Calls must come in frame order."""
-        timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-        reduction = reduction_factor(frame.intrinsics.width, self.params.work_width)
-        frame = reduced_frame(frame, reduction)
-        pre = preprocess(frame, self.params.preprocess, previous=self.previous)
-        self.previous = pre
-        if int(pre.subject_mask.sum()) < self.params.init.min_subject_px:
-            timings["preprocess"] = time.perf_counter() - t0
-            return Observation(frame, pre, reduction, timings)
-        lkp = self.params.likelihood
-        hiding = hiding_surfaces(frame.depth, pre, lkp.edge_px) if lkp.surfaces else None
-        view = solver_frame(frame, pre, self.params.solver) if self._icp else None
-        timings["preprocess"] = time.perf_counter() - t0
-        detections = self._detect(frame, pre, timings)
-        return Observation(frame, pre, reduction, timings, True, detections, hiding, view)
+        """Stages (1) and (2) of `step` (tracker.observation); calls must come in frame order."""
+        obs = observe(frame, self.params, self.previous)
+        self.previous = obs.pre
+        return obs
 
     def track(self, obs: Observation) -> FrameResult:
         """Stages (3)-(5) of `step` on an observation made by `observe`."""
@@ -309,18 +279,6 @@ class Tracker:
                        coarse_trans_m=s.coarse_trans_m * scale,
                        max_hypotheses=int(s.max_hypotheses * s.local_budget), limb_poses=limb_poses,
                        end_reach_m=s.end_reach_m if end_moves else 0.0)  # fmt: skip
-
-    def _detect(self, frame: Frame, pre: Preprocessed, timings: dict[str, float]) -> list[Detection]:
-        """Head/hand/foot detections for the debugger; evidence propagation will use them."""
-        if not self.params.detect:
-            return []
-        t = time.perf_counter()
-        try:
-            found = detect_frame(frame, pre)
-        except DetectorError:
-            found = []  # a missing model file must not stop tracking; `detect` reports it
-        timings["detect"] = time.perf_counter() - t
-        return found
 
     def _associate(self, lik: DepthLikelihood, detections: list[Detection], result: SearchResult,
                    prior_fn: Objective | None, timings: dict[str, float],

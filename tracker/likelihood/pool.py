@@ -16,17 +16,15 @@ the pool goes on without it.
 from __future__ import annotations
 
 import logging
-import os
-import socket
 import subprocess
 import sys
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection
-from pathlib import Path
 
 import numpy as np
 
+from tracker.helper_process import start_helper
 from tracker.io.recording import Intrinsics
 from tracker.likelihood.gl import GLDepthRenderer
 from tracker.likelihood.render import DepthRenderer, ErrorModel
@@ -41,18 +39,8 @@ class _Helper:
     """One helper process and its end of the socket; `None` connection once it has failed."""
 
     def __init__(self, camera: Intrinsics, error_model: ErrorModel, batch: int, crop: bool) -> None:
-        ours, theirs = socket.socketpair()
-        # The helper imports this package from where this process found it, whatever its cwd
-        # (-P: a checkout of another version in the cwd must not shadow it).
-        root = str(Path(__file__).resolve().parents[2])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
-            [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
-        self.process = subprocess.Popen(
-            [sys.executable, "-P", "-m", "tracker.likelihood.pool", str(theirs.fileno())],
-            pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env,
-        )
-        theirs.close()
-        self.conn: Connection | None = Connection(ours.detach())
+        self.process, conn = start_helper("tracker.likelihood.pool")
+        self.conn: Connection | None = conn
         self.ready = False
         self.started = time.monotonic()
         # The mesh and observation sent while the helper starts: only the latest of each counts,
