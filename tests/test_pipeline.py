@@ -11,7 +11,7 @@ from helpers import RECORDINGS
 
 import tracker.pipeline as pipeline
 from tracker.io.recording import load_recording
-from tracker.observation import Observation, observe
+from tracker.observe.observation import Observation, observe
 from tracker.params import TrackerParams
 
 PARAMS = TrackerParams().replace_path("search.method", "icp")

@@ -1,6 +1,6 @@
 """Observing the next frame in a second process while this one is tracked.
 
-Preprocessing and detection (tracker.observation) take about a quarter of a tracked frame and
+Preprocessing and detection (tracker.observe.observation) take about a quarter of a tracked frame and
 need no pose, so on two or more cores they can run beside the search: a frame costs about the
 longer of the two halves, not their sum. A thread does not do it (most of either half holds the
 interpreter lock: measured no faster); a process does. The process keeps the last frame's
@@ -22,9 +22,9 @@ import threading
 from collections.abc import Iterator
 from multiprocessing.connection import Connection
 
-from tracker.helper_process import start_helper
+from tracker.io.helper_process import start_helper
 from tracker.io.recording import Frame
-from tracker.observation import Observation, observe
+from tracker.observe.observation import Observation, observe
 from tracker.observe.preprocess import Preprocessed
 from tracker.params import TrackerParams
 

@@ -28,8 +28,8 @@ from tracker.model.limb_poses import LIMB_LIBRARY, RESTART_LIBRARY, with_limb_po
 from tracker.model.shape import BodyShape
 from tracker.model.skeleton import BODY_CHAIN, DOFS, N_DOF, PARENTS, TRUNK_PARTS, descendants
 from tracker.model.skin import skin_vertices
-from tracker.observation import Observation, observe
 from tracker.observe.detect import Detection
+from tracker.observe.observation import Observation, observe
 from tracker.observe.preprocess import Preprocessed
 from tracker.params import EvidenceParams, SearchParams, TrackerParams
 from tracker.result import NO_HYPOTHESES, Diagnostics, Estimate, FrameResult, Hypotheses
@@ -139,7 +139,7 @@ class Tracker:
         return self.track(self.observe(frame))
 
     def observe(self, frame: Frame) -> Observation:
-        """Stages (1) and (2) of `step` (tracker.observation); calls must come in frame order."""
+        """Stages (1) and (2) of `step` (tracker.observe.observation); calls must come in frame order."""
         obs = observe(frame, self.params, self.previous)
         self.previous = obs.pre
         return obs

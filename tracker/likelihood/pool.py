@@ -24,7 +24,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-from tracker.helper_process import start_helper
+from tracker.io.helper_process import start_helper
 from tracker.io.recording import Intrinsics
 from tracker.likelihood.gl import GLDepthRenderer
 from tracker.likelihood.render import DepthRenderer, ErrorModel

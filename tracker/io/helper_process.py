@@ -19,7 +19,7 @@ from pathlib import Path
 def start_helper(module: str) -> tuple[subprocess.Popen, Connection]:
     """`python -m module FD` with FD its end of a socket pair; the process and our end."""
     ours, theirs = socket.socketpair()
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [root] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])}
     process = subprocess.Popen([sys.executable, "-P", "-m", module, str(theirs.fileno())],
