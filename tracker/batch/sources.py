@@ -31,7 +31,7 @@ CONVERTED_SUFFIX = ".recording.npz"
 """A converted source's recording, kept beside its result: NAME.recording.npz."""
 INPUT_KEY, SUMMARY_KEY = "batch_input", "batch_summary"
 """The result extras (0-d JSON strings) saying what was tracked and the figures of the summary."""
-EXECUTION_PARAMS = ("render_processes",)
+EXECUTION_PARAMS = ("render_processes", "pipelined")
 """Parameters that say how the work is spread over cores, not what is computed: a batch run
 with other workers picks its own, and they do not make a recording's result stale."""
 

@@ -78,8 +78,9 @@ def _track(job: Job, out_dir: Path, params: TrackerParams, camera: str, params_s
     rec = load_recording(rec_path)
     worker = _worker()
     workers_here = host_workers.get(host_of(worker.address), 1) if worker is not None else 1
-    params = replace(params, render_processes=render_share(params.render_processes, os.cpu_count() or 1,
-                                                           workers_here))  # fmt: skip
+    share = render_share(params.render_processes, os.cpu_count() or 1, workers_here)
+    # A second process observing frames only pays where the worker has a second core of its own.
+    params = replace(params, render_processes=share, pipelined=params.pipelined and share > 1)
     report = _FrameEvents(worker, topic, job.name, len(rec))
     with _ONE_TRACKER:
         setup = find_setup(rec, params, camera)
