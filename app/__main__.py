@@ -11,12 +11,17 @@ works offline (the viewer ships inside the viser wheel).
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from app.debugger import RECORDINGS, STATIC
+
+if TYPE_CHECKING:
+    from tracker.params import TrackerParams
 
 DEFAULT_RECORDING = RECORDINGS / "walk.npz"
 
@@ -40,13 +45,22 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def debugger_params(text: str | None) -> TrackerParams:
+    """The debugger tracks with the ICP solver (fast enough to watch at the recording's rate)
+    unless the parameters name a search method; otherwise as `python -m tracker track` does."""
+    from tracker.params import TrackerParams
+
+    params = TrackerParams.from_json(text) if text is not None else TrackerParams()
+    named = text is not None and "method" in (json.loads(text).get("search") or {})
+    return params if named else params.replace_path("search.method", "icp")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from tracker.io.recording import RecordingError, load_recording
-    from tracker.params import TrackerParams
 
     try:
-        params = TrackerParams.from_json(Path(args.params).read_text()) if args.params else TrackerParams()
+        params = debugger_params(Path(args.params).read_text() if args.params else None)
         if args.live:
             from app.live import open_live
 

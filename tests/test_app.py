@@ -12,7 +12,7 @@ import viser
 from helpers import copied_session, first_frames, wait_until
 
 from app import colours
-from app.__main__ import main
+from app.__main__ import debugger_params, main
 from app.bench import FAST
 from app.debugger import Debugger
 from app.export import joints_csv, track_result, write_tracks
@@ -335,3 +335,10 @@ def test_command_line_refuses_a_missing_recording(capsys) -> None:
     assert main(["/nonexistent/rec.npz"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and "/nonexistent/rec.npz" in err[0]
+
+
+def test_the_debugger_tracks_with_the_solver_unless_told_otherwise() -> None:
+    assert debugger_params(None).search.method == "icp"
+    assert debugger_params('{"detect": false}').search.method == "icp"
+    assert not debugger_params('{"detect": false}').detect
+    assert debugger_params('{"search": {"method": "climb"}}').search.method == "climb"
