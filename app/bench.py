@@ -5,7 +5,7 @@ residual, mesh, skeleton, ground truth, the best 16 hypotheses, detections, came
 panel images, measures over repeated passes through the stored frames:
 
 - draw: the playback thread's time for one frame, computing every array and queueing its
-  messages inside `server.atomic()` (what holds up playback);
+  messages inside `whole_frame` (app.delivery; what holds up playback);
 - encode: turning that frame's messages into one websocket payload the way viser's sender does
   for each client (msgpack of the metadata, zstd, buffers appended), read from viser's message
   buffer (a private structure: this is a measurement, not part of the app);
@@ -30,6 +30,7 @@ import viser
 import zstandard
 
 from app.debugger import RECORDINGS, Debugger
+from app.delivery import whole_frame
 from app.panels import Panels
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers
 from app.session import Session
@@ -93,7 +94,7 @@ def measure_draw(server: viser.ViserServer, session: Session, passes: int,
             frame = rec.frame(s.result.estimate.index)
             first = buffer.message_counter
             t0 = time.perf_counter()
-            with server.atomic():
+            with whole_frame(server):
                 scene.draw(frame, s, options)
                 panels.show_frame(frame, s, len(rec))
             draw.append(time.perf_counter() - t0)

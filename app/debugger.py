@@ -2,11 +2,11 @@
 
 Threads: the session's worker tracks and fills the result store; one playback thread is the only
 writer of the scene and the panels, so a frame's updates go out together inside
-`server.atomic()`; viser's callbacks (any thread of its pool) only change the wanted state and
-wake the playback thread. No thread waits for a browser: viser queues messages per client and
-coalesces stale ones, so a slow client falls behind on its own and the tracker never notices.
-All tabs share the server-wide scene and GUI, so they see the same session, and a tab closing
-changes nothing.
+`app.delivery.whole_frame` (each frame reaches a page in one piece); viser's callbacks (any thread
+of its pool) only change the wanted state and wake the playback thread. No thread waits for a
+browser: viser queues messages per client and coalesces stale ones, so a slow client falls behind
+on its own and the tracker never notices. All tabs share the server-wide scene and GUI, so they
+see the same session, and a tab closing changes nothing.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import viser
 
+from app.delivery import whole_frame
 from app.export import replay_html, write_tracks
 from app.gui import ParamControls
 from app.panels import Panels
@@ -323,7 +324,7 @@ class Debugger:
             self._draw(self.frame_index)
         if now - self._last_stats > 0.5:
             self._last_stats = now
-            with self.server.atomic():
+            with whole_frame(self.server):
                 self.panels.update_plots(self.session.store, self._truth)
                 self.panels.stats.content = self.stats_line(now)
 
@@ -332,7 +333,7 @@ class Debugger:
         frame = self.recording.frame(index)
         stored = self.session.store.get(index)
         options = dataclasses.replace(self.options, cloud_stride=2) if replay else self.options
-        with self.server.atomic():
+        with whole_frame(self.server):
             self.scene.draw(frame, stored, options)
             if not replay:
                 self.panels.show_frame(frame, stored, len(self.recording))

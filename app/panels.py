@@ -14,6 +14,7 @@ from app.session import ResultStore, Stored
 from tracker.io.recording import Frame
 
 STAGES = ("preprocess", "search", "finish", "total")
+IMAGES_LABEL = "measured · rendered · residual"
 _STAGE_COLOURS = ("#2a9d8f", "#e76f51", "#8d99ae", "#264653")
 
 
@@ -63,7 +64,7 @@ class Panels:
         with self.panel.add_tab("Views", viser.Icon.CHART_LINE):
             self.frame_text = gui.add_markdown("**frame** -")
             self.images = gui.add_image(
-                np.zeros((8, 26, 3), np.uint8), label="measured · rendered · residual", format="jpeg",
+                np.zeros((8, 26, 3), np.uint8), label=IMAGES_LABEL, format="jpeg",
                 jpeg_quality=90,
             )
             self.stats = gui.add_markdown("")
@@ -107,6 +108,7 @@ class Panels:
         status = "not tracked yet" if stored is None else stored.result.estimate.status
         self.frame_text.content = f"**frame {frame.index}** of {n_frames} · t = {frame.time:.2f} s · {status}"
         self.images.image = frame_images(frame, stored)
+        self.images.label = f"frame {frame.index}: {IMAGES_LABEL}"  # the picture names its frame
 
     def update_plots(self, store: ResultStore, gt: np.ndarray | None) -> None:
         """Re-send the plots when the store has changed since the last call."""

@@ -75,6 +75,52 @@ def detections_of(result: FrameResult) -> list[Detection]:
             for det, status in judged]  # fmt: skip
 
 
+DETECTION_RADIUS = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035, "ignored": 0.03}
+DETECTION_OPACITY = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25, "ignored": 0.15}
+
+
+def detection_radii(dets: Sequence[Detection]) -> list[float]:
+    """The sphere radius of each detection: what association made of it, shown by size."""
+    return [DETECTION_RADIUS.get(d.status, 0.035) for d in dets]
+
+
+@dataclass(frozen=True)
+class LabelGroup:
+    """One label for detections close together: their lines, where it sits (camera frame, on the
+    top of the highest sphere) and which corner of the text sits there."""
+
+    text: str
+    position: np.ndarray
+    anchor: str
+
+
+LABEL_MERGE_M = 0.2  # detections closer than this share one label
+
+
+def label_groups(dets: Sequence[Detection], radii: Sequence[float]) -> list[LabelGroup]:
+    """Labels for `dets` (spheres of `radii`) that cannot overlap into unreadable text: detections
+    within LABEL_MERGE_M of each other share one label, a line each (best score first), and labels
+    left of the middle grow to the left, the others to the right."""
+    groups: list[list[int]] = []
+    for i in np.argsort([-d.score for d in dets], kind="stable"):
+        near = [g for g in groups if min(np.linalg.norm(dets[i].position - dets[j].position) for j in g)
+                < LABEL_MERGE_M]  # fmt: skip
+        if near:
+            near[0].append(int(i))
+        else:
+            groups.append([int(i)])
+    middle = float(np.median([d.position[0] for d in dets])) if dets else 0.0
+    out = []
+    for g in groups:
+        top = min(g, key=lambda j: dets[j].position[1] - radii[j])  # camera y points down
+        x = float(np.mean([dets[j].position[0] for j in g]))
+        anchor = "bottom-center" if len(groups) == 1 else ("bottom-right" if x < middle else "bottom-left")
+        text = "\n".join(f"{dets[j].label} {dets[j].score:.2f} {dets[j].status}" for j in g)
+        position = dets[top].position - np.float32([0.0, radii[top] + 0.01, 0.0])
+        out.append(LabelGroup(text, position.astype(np.float32), anchor))
+    return out
+
+
 def to_view(points_camera: np.ndarray) -> np.ndarray:
     """Camera-frame points -> the viewer's frame (for placing the viewer's own camera)."""
     return np.asarray(points_camera, np.float64) @ CAMERA_TO_VIEW.T
@@ -346,27 +392,30 @@ class SceneLayers:
 
     def _draw_detections(self, dets: list[Detection], show: bool) -> None:
         """Spheres coloured by class; accepted big and opaque, pruned fainter, rejected faint and small."""
-        size = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035, "ignored": 0.03}
-        alpha = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25, "ignored": 0.15}
+        alpha = DETECTION_OPACITY
         if show and dets:
             self._set_spheres(
                 self.detections, np.array([d.position for d in dets]),
-                np.array([size.get(d.status, 0.035) for d in dets]),
+                np.array(detection_radii(dets)),
                 np.array([colours.CLASS_COLOURS.get(d.label, (160, 160, 160)) for d in dets]),
                 np.array([alpha.get(d.status, 0.25) for d in dets]),
             )  # fmt: skip
         self._show(self.detections, show and bool(dets))
-        while len(self._labels) < len(dets):
+        groups = label_groups(dets, detection_radii(dets)) if show else []
+        while len(self._labels) < len(groups):
             self._labels.append(self.server.scene.add_label(
                 f"/world/detections/labels/{len(self._labels)}", "", font_screen_scale=0.8,
                 anchor="bottom-center", visible=False,
             ))  # fmt: skip
         for i, label in enumerate(self._labels):
-            if i < len(dets) and show:
-                d = dets[i]
-                label.text = f"{d.label} {d.score:.2f} {d.status}"
-                label.position = tuple(float(v) for v in d.position + np.float32([0, -0.08, 0]))
-            self._show(label, i < len(dets) and show)
+            if i < len(groups):
+                group = groups[i]
+                if label.text != group.text:
+                    label.text = group.text
+                if label.anchor != group.anchor:
+                    label.anchor = group.anchor
+                label.position = tuple(float(v) for v in group.position)
+            self._show(label, i < len(groups))
 
     def _place_floor(self, plane: np.ndarray, near: np.ndarray | None) -> None:
         """Lay the grid in the floor plane, centred below the subject (or ahead of the camera)."""

@@ -15,6 +15,7 @@ from app import colours
 from app.__main__ import main
 from app.bench import FAST
 from app.debugger import Debugger
+from app.delivery import window_messages
 from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
@@ -191,9 +192,36 @@ def test_detections_are_drawn_with_what_association_made_of_them(server, tracked
     assert scene.detections.visible and scene.detections.batched_positions.shape == (2, 3)
     assert tuple(scene.detections.batched_colors[0]) == colours.CLASS_COLOURS["head"]
     assert [label.text for label in scene._labels] == ["head 0.90 accepted", "hand 0.70 pruned"]
+    # Each label sits on the top of its sphere (camera y points down) and grows away from the other.
+    np.testing.assert_allclose(scene._labels[0].position, (0.0, -0.6 - 0.06 - 0.01, 3.3), atol=1e-6)
+    assert (scene._labels[0].anchor, scene._labels[1].anchor) == ("bottom-right", "bottom-left")
+    feet = [Detection("foot", (0.1, 0.9, 3.0), 0.5, (90, 130), (0.0, 1.0), 0.5),
+            Detection("foot", (0.15, 0.88, 3.05), 0.8, (92, 130), (0.0, 1.0), 0.5)]  # fmt: skip
+    close = replace(stored.result, diagnostics=replace(d, outcomes=[], detections=feet))
+    scene.draw(tracked.recording.frame(2), replace(stored, result=close), options)
+    shown = [label for label in scene._labels if label.visible]  # two feet 7 cm apart: one label
+    assert [label.text for label in shown] == ["foot 0.80 detected\nfoot 0.50 detected"]
     empty = replace(stored.result, diagnostics=replace(d, outcomes=[], detections=[]))
     scene.draw(tracked.recording.frame(2), replace(stored, result=empty), options)
     assert not scene.detections.visible and not any(label.visible for label in scene._labels)
+
+
+def test_a_frame_fits_in_one_websocket_message(server, tracked: Session) -> None:
+    """viser applies one websocket message at once in the page and puts at most
+    `window_messages` in one; a frame with more would reach the page in pieces."""
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=False)
+    buffer = server._websock_server.get_message_buffer()
+    try:
+        counts = []
+        for index in (1, 2, 3):
+            with debugger._lock:  # nothing else of the playback thread's in between
+                first = buffer.message_counter
+                debugger.draw_now(index)
+                counts.append(buffer.message_counter - first)
+        assert min(counts) > 30  # the frame's layers were sent (18 bones alone take 36)
+        assert max(counts) < 0.8 * window_messages(server), counts
+    finally:
+        debugger.close()
 
 
 def test_hypotheses_are_drawn_as_the_tracker_posed_them(server, tracked: Session) -> None:

@@ -29,6 +29,7 @@ from PIL import Image
 
 from app.bench import CHROMIUM, CHROMIUM_ARGS, FAST, free_port, save_first_frames
 from app.debugger import Debugger
+from app.scene import detection_radii, detections_of, label_groups
 from app.session import Session
 from tracker.io.recording import load_recording
 from tracker.params import TrackerParams
@@ -273,3 +274,91 @@ def test_typed_values_are_judged_once_complete(page, live) -> None:
         assert "min_range_m < max_range_m" in gui.controls["preprocess.min_range_m"].hint
     finally:
         gui.load(before, "the test's start")
+
+
+# What each layer holds in the page, read in one go (one JS task: never halfway through a message
+# batch, which the page applies within one task): the frame line's and the images' frame, the
+# first point of the cloud, the first joint, the first hypothesis bone, the root bone of the mesh
+# and the first detection label.
+LAYER_SAMPLER = """() => {
+  window.__layerSamples = [];
+  const frameOf = (re) => {
+    const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+    for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+      const m = n.textContent.match(re); if (m) return Number(m[1]);
+    }
+    return null;
+  };
+  const first = (s, name, field) => {
+    const x = s[name]?.message?.props?.[field]; return x && x.length ? Array.from(x.slice(0, 3)) : null;
+  };
+  window.__layerSampler = setInterval(() => {
+    const s = window.__viserSceneTree.getState();
+    const mesh = window.__viserMutable.skinnedMeshState["\\u0000/world/body/mesh"];
+    const label = s["/world/detections/labels/0"];
+    window.__layerSamples.push({
+      line: frameOf(/^frame (\\d+)$/), images: frameOf(/^frame (\\d+): measured/),
+      cloud: first(s, "/world/cloud", "points"),
+      skeleton: first(s, "/world/skeleton/joints", "batched_positions"),
+      hypotheses: first(s, "/world/hypotheses", "batched_positions"),
+      mesh: mesh ? Array.from(mesh.poses[0].position) : null,
+      label: label && label.visibility !== false ? label.position ?? null : null,
+    });
+  }, 25);
+}"""
+
+
+def layer_fingerprints(debugger, index: int) -> dict[str, np.ndarray]:
+    """What each layer of frame `index` starts with, as the page should hold it."""
+    frame, stored = debugger.recording.frame(index), debugger.session.store.get(index)
+    result = stored.result
+    hyp = result.diagnostics.hypotheses
+    dets = detections_of(result)
+    out = {
+        "cloud": frame.intrinsics.backproject(frame.depth)[frame.depth > 0][0],
+        "skeleton": stored.joints[np.isfinite(stored.joints).all(axis=1)][0],
+        "hypotheses": (hyp.joints[0, 0] + hyp.joints[0, 1]) / 2,
+        "mesh": result.estimate.part_transforms[0][:3, 3],
+    }
+    if dets:
+        out["label"] = label_groups(dets, detection_radii(dets))[0].position
+    return out
+
+
+def test_a_seek_shows_every_layer_of_one_frame(page, live) -> None:
+    debugger, _ = live
+    assert wait_until(lambda: len(debugger.session.store) >= 3, 120), debugger.session.error
+    frames = [s.result.estimate.index for s in debugger.session.store.items()][:3]
+    expected = {i: layer_fingerprints(debugger, i) for i in frames}
+
+    def frames_of(layer: str, value) -> set[int] | None:
+        """The frames whose `layer` starts with `value` (two frames may share a bone's place)."""
+        if value is None:
+            return None
+        return {i for i in frames if layer in expected[i]
+                and np.abs(np.subtract(value, expected[i][layer])).max() < 1e-4}  # fmt: skip
+
+    page.evaluate(LAYER_SAMPLER)
+    try:
+        # Seeks faster than a software-rendered page draws, so that frames pile up and coalesce.
+        for i in [frames[1], frames[0], frames[2], frames[1], frames[2], frames[0], frames[1]]:
+            debugger.seek(i)
+            time.sleep(0.15)
+        page.get_by_text(f"frame {frames[1]}", exact=True).wait_for()
+        time.sleep(0.5)
+        samples = page.evaluate("window.__layerSamples")
+    finally:
+        page.evaluate("clearInterval(window.__layerSampler)")
+    shown = []
+    for sample in samples:
+        line = sample["line"]
+        if line is None:
+            continue
+        named = {"images": {sample["images"]}}
+        for layer in ("cloud", "skeleton", "hypotheses", "mesh", "label"):
+            named[layer] = frames_of(layer, sample[layer])
+        assert all(line in held for held in named.values() if held is not None), f"frame {line}: {named}"
+        shown.append({"line": line} | named)
+    assert shown and shown[-1]["line"] == frames[1] and None not in (shown[-1]["cloud"], shown[-1]["mesh"])
+    assert shown[-1]["cloud"] == {frames[1]}  # the cloud's first point (sensor noise) tells frames apart
+    assert len({s["line"] for s in shown}) >= 2  # the samples saw the page change frames
