@@ -10,7 +10,13 @@ panel images, measures over repeated passes through the stored frames:
   for each client (msgpack of the metadata, zstd, buffers appended), read from viser's message
   buffer (a private structure: this is a measurement, not part of the app);
 - playback: frames per second a Debugger shows while playing the stored frames at the
-  recording's rate, with a headless Chromium connected when /usr/bin/chromium exists.
+  recording's rate, with a headless Chromium connected when /usr/bin/chromium exists;
+- GUI round trip while tracking: the whole recording tracked with the default parameters (the
+  automatic start, then frame after frame) while a headless Chromium ticks the "point cloud"
+  checkbox again and again (after two that are not counted); milliseconds from the click in the
+  page to the page holding the cloud hidden (or shown) again, median and 95th percentile: what a
+  person feels; in a 1280x800 page and in a 640x400 one (Chromium draws WebGL in software here,
+  so the page's size shows how much of the time is the browser drawing).
 """
 
 from __future__ import annotations
@@ -142,12 +148,75 @@ def measure_playback(server: viser.ViserServer, session: Session, seconds: float
     return fps
 
 
+# In the page: tick a layer's checkbox and wait until the page holds that layer's new visibility.
+ROUND_TRIP_JS = """async ([label, node]) => {
+  const tag = [...document.querySelectorAll("label")].find(l => l.textContent.trim() === label);
+  const box = document.getElementById(tag.htmlFor);
+  const shown = () => window.__viserSceneTree.getState()[node]?.visibility !== false;
+  const before = shown(), t0 = performance.now();
+  box.click();
+  return await new Promise(done => {
+    const poll = () => shown() !== before ? done(performance.now() - t0)
+      : performance.now() - t0 > 20000 ? done(null) : setTimeout(poll, 5);
+    poll();
+  });
+}"""
+
+
+WARM_UP = 2  # round trips not counted
+# The page draws in software here, so its size weighs: the usual window, and a small one.
+VIEWPORTS = ((1280, 800), (640, 400))
+
+
+def measure_gui_round_trip(recording: Recording, trials: int) -> dict[str, float]:
+    """GUI round trip (ms) in a headless Chromium while the recording is being tracked, on a
+    server of its own (a second Debugger on one server would add a second set of controls)."""
+    from playwright.sync_api import sync_playwright
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    session = Session(recording, TrackerParams())
+    debugger = Debugger(server, session, fine_mesh=False, autoplay=True)
+    latencies: dict[tuple[int, int], list[float]] = {}
+    try:
+        with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+            browser = p.chromium.launch_persistent_context(
+                profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
+                viewport={"width": 1280, "height": 800},
+            )  # fmt: skip
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.wait_for_function("'/world/cloud' in (window.__viserSceneTree?.getState() ?? {})",
+                                   timeout=120000)  # fmt: skip
+            page.get_by_text("point cloud", exact=True).wait_for(timeout=60000)
+            rng = np.random.default_rng(0)
+            for size in VIEWPORTS:
+                page.set_viewport_size({"width": size[0], "height": size[1]})
+                latencies[size] = []
+                for trial in range(WARM_UP + trials):  # the first ones meet the page's own start-up work
+                    ms = page.evaluate(ROUND_TRIP_JS, ["point cloud", "/world/cloud"])
+                    if trial >= WARM_UP:
+                        latencies[size].append(float("inf") if ms is None else float(ms))
+                    time.sleep(float(rng.uniform(0.2, 0.6)))
+            browser.close()
+        tracked = len(session.store)
+    finally:
+        debugger.close(wait_s=2.0)
+        server.stop()
+    out: dict[str, float] = {"gui_trials": trials, "frames_tracked_meanwhile": tracked}
+    for (w, h), ms in latencies.items():
+        suffix = "" if (w, h) == VIEWPORTS[0] else f"_{w}x{h}"
+        out[f"gui_round_trip_ms_median{suffix}"] = float(np.median(ms))
+        out[f"gui_round_trip_ms_p95{suffix}"] = float(np.percentile(ms, 95))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m app.bench", description=__doc__.split("\n\n")[0])
     p.add_argument("recording", nargs="?", default=str(RECORDINGS / "walk.npz"))
     p.add_argument("--frames", type=int, default=8, help="frames to track and cycle through (default 8)")
     p.add_argument("--passes", type=int, default=12, help="passes through them for the timing (default 12)")
     p.add_argument("--hypotheses", type=int, default=16, help="hypotheses drawn per frame (default 16)")
+    p.add_argument("--trials", type=int, default=20, help="GUI round trips timed while tracking (default 20)")
     p.add_argument("--out", help="also write the numbers to this JSON file")
     args = p.parse_args(argv)
     full = load_recording(args.recording)
@@ -166,6 +235,9 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             session.close()
             server.stop()
+    if CHROMIUM.exists() and args.trials > 0:
+        print(f"timing {args.trials} GUI round trips while tracking ...", flush=True)
+        numbers |= measure_gui_round_trip(full, args.trials)
     size = f"{full.intrinsics.width}x{full.intrinsics.height}"
     numbers.update(recording=str(args.recording), resolution=size, target_fps=full.fps)
     print(json.dumps(numbers, indent=1))

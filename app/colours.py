@@ -60,6 +60,30 @@ def residual_colours(residual: np.ndarray, truncation: float) -> np.ndarray:
     return _DIVERGING[index]
 
 
+CLOUD_LEVELS = 25  # odd: a residual of zero has a level of its own, the white one
+
+
+def levels(values: np.ndarray, lo: float, hi: float, n: int = CLOUD_LEVELS) -> np.ndarray:
+    """Values -> level 0..n-1 of n equal steps from lo to hi (clipped); NaN -> n. A point cloud is
+    drawn as one cloud per level, each of one colour, so a frame re-sends points and never colours:
+    the viewer compiles a new shader for every colour array it receives."""
+    t = (np.asarray(values, np.float32) - np.float32(lo)) * np.float32(n / max(hi - lo, 1e-6))
+    out = np.clip(np.nan_to_num(t, nan=0.0), 0, n - 1).astype(np.int16)
+    out[np.isnan(values)] = n
+    return out
+
+
+def depth_palette(n: int = CLOUD_LEVELS) -> np.ndarray:
+    """(n, 3) uint8: the depth ramp at the middle of each level."""
+    return _LUT[((np.arange(n) + 0.5) * (256 / n)).astype(np.int64)]
+
+
+def residual_palette(n: int = CLOUD_LEVELS) -> np.ndarray:
+    """(n + 1, 3) uint8: the residual map at the middle of each level from -T to +T, then grey (NaN)."""
+    middle = (np.arange(n) + 0.5) / n  # 0..1 over -T..+T
+    return np.concatenate([_DIVERGING[1 + np.round(middle * 254).astype(np.int64)], _DIVERGING[:1]])
+
+
 def label_colours(labels: np.ndarray) -> np.ndarray:
     """Preprocessing labels (uint8 codes) -> (..., 3) uint8."""
     return LABEL_COLOURS[labels]

@@ -23,6 +23,7 @@ from tracker.io.recording import Frame, Intrinsics
 from tracker.model.body import BodyModel
 from tracker.model.shape import BodyShape
 from tracker.model.skin import SkinnedMesh
+from tracker.observe.preprocess import SUBJECT
 from tracker.result import FrameResult
 
 # Bones of the contract's joint vocabulary, as index pairs, for drawing skeletons.
@@ -205,9 +206,14 @@ class SceneLayers:
         self._models: dict[BodyShape, BodyModel] = {}
         self._visible: dict[str, bool] = {}
         self.world = scene.add_frame("/world", wxyz=WORLD_WXYZ, show_axes=False)
-        self.cloud = scene.add_point_cloud(
-            "/world/cloud", _EMPTY_P, (0, 0, 0), point_size=0.007, precision="float32", point_shape="square"
-        )
+        self.cloud = scene.add_frame("/world/cloud", show_axes=False)
+        palette = colours.depth_palette()
+        self.cloud_levels = [
+            scene.add_point_cloud(f"/world/cloud/{k}", _EMPTY_P, palette[min(k, len(palette) - 1)],
+                                  point_size=0.007, precision="float32", point_shape="square", visible=False)
+            for k in range(colours.CLOUD_LEVELS + 1)
+        ]  # fmt: skip
+        self._palette = "depth"
         self._mesh_key: tuple[BodyShape, int] | None = None
         self.mesh: viser.MeshSkinnedHandle = self._add_mesh(BodyShape(), visible=False)
         self.joints = scene.add_batched_meshes_simple(
@@ -299,24 +305,35 @@ class SceneLayers:
         return self._models[shape]
 
     def _draw_cloud(self, frame: Frame, stored: Stored | None, options: DrawOptions) -> None:
+        """The depth points, one point cloud per colour level (colours.levels says why)."""
         result = None if stored is None else stored.result
         s = options.cloud_stride
         depth = frame.depth[::s, ::s]
         mask = depth > 0
-        points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask]
+        points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask].astype(np.float32)
         mode = options.colour_mode if result is not None else "depth"
-        if mode == "residual" and result.diagnostics.residual is not None:
+        if mode == "residual" and result.diagnostics.residual is None:
+            mode = "depth"
+        if mode == "residual":
             full = colours.resize_nearest(result.diagnostics.residual, frame.depth.shape)[::s, ::s]
-            cols_rgb = colours.residual_colours(full[mask], stored.params.likelihood.truncation_m)
+            t = stored.params.likelihood.truncation_m
+            level, palette = colours.levels(full[mask], -t, t), colours.residual_palette()
         elif mode == "segmentation":  # the labels are at the working resolution
             labels = colours.resize_nearest(result.diagnostics.preprocessed.labels, frame.depth.shape)
-            cols_rgb = colours.label_colours(labels[::s, ::s][mask])
+            level, palette = labels[::s, ::s][mask].astype(np.int16), colours.LABEL_COLOURS[:SUBJECT + 1]
         else:
-            cols_rgb = colours.depth_colours(depth[mask], 0.5, 5.0)
-        if len(points) == 0:
-            points, cols_rgb = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)
-        self.cloud.points = points.astype(np.float32)
-        self.cloud.colors = cols_rgb
+            level, palette = colours.levels(depth[mask], 0.5, 5.0), colours.depth_palette()
+        if self._palette != mode:  # colours only when the map changes
+            self._palette = mode
+            for handle, colour in zip(self.cloud_levels, palette, strict=False):
+                handle.colors = colour
+        counts = np.bincount(level, minlength=len(self.cloud_levels))
+        parts = np.split(points[np.argsort(level, kind="stable")], np.cumsum(counts)[:-1])
+        for k, (handle, part) in enumerate(zip(self.cloud_levels, parts, strict=True)):
+            shown = k < len(palette) and len(part) > 0
+            if shown:
+                handle.points = part
+            self._show(handle, shown)
 
     def _add_mesh(self, shape: BodyShape, visible: bool) -> viser.MeshSkinnedHandle:
         mesh, final = self.meshes.get(shape)
@@ -352,9 +369,12 @@ class SceneLayers:
         ok = np.isfinite(centres).all(axis=1)
         n = int(ok.sum())
         handle.batched_positions = centres[ok].astype(np.float32)
-        handle.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
+        if len(handle.batched_wxyzs) != n:  # unturned spheres: only their number changes
+            handle.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
         scale = np.broadcast_to(np.asarray(radius, np.float32), (len(centres),))[ok]
-        handle.batched_scales = np.repeat(scale[:, None], 3, axis=1)
+        scales = np.repeat(scale[:, None], 3, axis=1)
+        if not np.array_equal(handle.batched_scales, scales):  # every message a frame saves counts
+            handle.batched_scales = scales
         colour = np.asarray(colour, np.uint8)
         handle.batched_colors = colour[ok] if colour.ndim == 2 else np.tile(colour, (n, 1))
         if opacities is not None:

@@ -213,13 +213,13 @@ def test_a_frame_fits_in_one_websocket_message(server, tracked: Session) -> None
     buffer = server._websock_server.get_message_buffer()
     try:
         counts = []
-        for index in (1, 2, 3):
+        for index in (0, 1, 2, 3):  # the first shows every layer's nodes, the rest only update them
             with debugger._lock:  # nothing else of the playback thread's in between
                 first = buffer.message_counter
                 debugger.draw_now(index)
                 counts.append(buffer.message_counter - first)
-        assert min(counts) > 30  # the frame's layers were sent (18 bones alone take 36)
-        assert max(counts) < 0.8 * window_messages(server), counts
+        assert min(counts) > 30 and max(counts) < window_messages(server), counts  # 18 bones alone take 36
+        assert max(counts[1:]) < 0.8 * window_messages(server), counts
     finally:
         debugger.close()
 
@@ -266,7 +266,8 @@ def test_debugger_steps_through_stored_frames(server, tracked: Session, tmp_path
         assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 1)
         assert debugger.session.store.get(1).result.estimate.status == "no_subject"
         assert not debugger.scene.mesh.visible and not debugger.scene.hypotheses.visible
-        assert debugger.scene.cloud.visible and len(debugger.scene.cloud.points) == 144 * 176
+        shown = [c for c in debugger.scene.cloud_levels if c.visible]
+        assert debugger.scene.cloud.visible and sum(len(c.points) for c in shown) == 144 * 176
     finally:
         debugger.close()
 

@@ -27,6 +27,7 @@ import viser
 from helpers import RECORDINGS, REPO, wait_until
 from PIL import Image
 
+from app import colours
 from app.bench import CHROMIUM, CHROMIUM_ARGS, FAST, free_port, save_first_frames
 from app.debugger import Debugger
 from app.scene import detection_radii, detections_of, label_groups
@@ -278,8 +279,8 @@ def test_typed_values_are_judged_once_complete(page, live) -> None:
 
 # What each layer holds in the page, read in one go (one JS task: never halfway through a message
 # batch, which the page applies within one task): the frame line's and the images' frame, the
-# first point of the cloud, the first joint, the first hypothesis bone, the root bone of the mesh
-# and the first detection label.
+# first point of the cloud's first colour level, the first joint, the first hypothesis bone, the
+# root bone of the mesh and the first detection label.
 LAYER_SAMPLER = """() => {
   window.__layerSamples = [];
   const frameOf = (re) => {
@@ -292,13 +293,20 @@ LAYER_SAMPLER = """() => {
   const first = (s, name, field) => {
     const x = s[name]?.message?.props?.[field]; return x && x.length ? Array.from(x.slice(0, 3)) : null;
   };
+  const cloud = (s) => {  // the first point of the first colour level shown
+    for (let k = 0; `/world/cloud/${k}` in s; k++) {
+      const node = s[`/world/cloud/${k}`], points = node.message.props.points;
+      if (node.visibility !== false && points.length) return [k, ...Array.from(points.slice(0, 3))];
+    }
+    return null;
+  };
   window.__layerSampler = setInterval(() => {
     const s = window.__viserSceneTree.getState();
     const mesh = window.__viserMutable.skinnedMeshState["\\u0000/world/body/mesh"];
     const label = s["/world/detections/labels/0"];
     window.__layerSamples.push({
       line: frameOf(/^frame (\\d+)$/), images: frameOf(/^frame (\\d+): measured/),
-      cloud: first(s, "/world/cloud", "points"),
+      cloud: cloud(s),
       skeleton: first(s, "/world/skeleton/joints", "batched_positions"),
       hypotheses: first(s, "/world/hypotheses", "batched_positions"),
       mesh: mesh ? Array.from(mesh.poses[0].position) : null,
@@ -314,8 +322,10 @@ def layer_fingerprints(debugger, index: int) -> dict[str, np.ndarray]:
     result = stored.result
     hyp = result.diagnostics.hypotheses
     dets = detections_of(result)
+    valid = frame.depth > 0
+    level = colours.levels(frame.depth[valid], 0.5, 5.0)  # the cloud's colour levels (depth colours)
     out = {
-        "cloud": frame.intrinsics.backproject(frame.depth)[frame.depth > 0][0],
+        "cloud": np.r_[level.min(), frame.intrinsics.backproject(frame.depth)[valid][np.argmin(level)]],
         "skeleton": stored.joints[np.isfinite(stored.joints).all(axis=1)][0],
         "hypotheses": (hyp.joints[0, 0] + hyp.joints[0, 1]) / 2,
         "mesh": result.estimate.part_transforms[0][:3, 3],
