@@ -27,6 +27,7 @@ from app.gui import ParamControls
 from app.panels import Panels
 from app.scene import COLOUR_MODES, LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of, to_view
 from app.session import Session
+from app.timeline import HELP, UNTRACKED, progress, stale_frames, statuses, strip_html
 from tracker.io.recording import Frame, Recording, RecordingError, gt_in_vocabulary, load_recording
 from tracker.params import TrackerParams
 
@@ -34,6 +35,12 @@ REPO = Path(__file__).resolve().parents[1]
 RECORDINGS = REPO / "recordings"
 STATIC = REPO / "static"
 MAX_HYPOTHESES_SHOWN = 64
+
+
+def _assign(handle: object, prop: str, value: object) -> None:
+    """Set a GUI property only when it changes: every assignment is a message to every page."""
+    if getattr(handle, prop) != value:
+        setattr(handle, prop, value)
 
 
 def viewpoint(frame: Frame) -> tuple[np.ndarray, np.ndarray]:
@@ -70,6 +77,8 @@ class Debugger:
         self.playing = autoplay
         self.options = DrawOptions(visible={layer: True for layer in LAYERS})
         self._drawn: tuple | None = None
+        self._plotted: tuple | None = None
+        self._statuses: tuple[tuple[int, int] | None, list[str]] = (None, [])
         self._last_stats = 0.0
         self._advances: deque[float] = deque(maxlen=30)
         self.meshes = MeshCache(fine_mesh)
@@ -120,12 +129,17 @@ class Debugger:
             self.back_button = gui.add_button("Back", icon=viser.Icon.PLAYER_TRACK_PREV)
             self.step_button = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
             self.frame_slider = gui.add_slider("Frame", min=0, max=n - 1, step=1, initial_value=0)
+            self.timeline = gui.add_html(strip_html([UNTRACKED] * n, 0))
+            self.progress_bar = gui.add_progress_bar(0.0, animated=True)
+            self.progress_text = gui.add_markdown("")
+            self.retrack_prompt = gui.add_markdown("", visible=False)
             self.speed_slider = gui.add_slider("Speed (x)", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.loop_box = gui.add_checkbox("Loop", True)
             self.retrack_button = gui.add_button(
                 "Re-track from here", icon=viser.Icon.REFRESH,
                 hint="drop the results from this frame on and track again with the current parameters",
             )  # fmt: skip
+            gui.add_markdown(HELP)
         with gui.add_folder("Layers"):
             self.layer_boxes = {layer: gui.add_checkbox(layer, True) for layer in LAYERS}
             self.colour_dropdown = gui.add_dropdown("cloud colour", COLOUR_MODES, initial_value="depth")
@@ -144,6 +158,13 @@ class Debugger:
             self.replay_button = gui.add_button("Export HTML replay", icon=viser.Icon.DOWNLOAD)
             self.export_text = gui.add_markdown("")
 
+        keys = (("Play / pause", "space", lambda: self.set_playing(not self.playing)),
+                ("Step back", "arrowleft", lambda: self.step(-1)),
+                ("Step", "arrowright", lambda: self.step(1)),
+                ("First frame", "home", lambda: self.step(-len(self.recording))),
+                ("Last frame", "end", lambda: self.step(len(self.recording))))  # fmt: skip
+        for label, key, act in keys:  # viser's command palette binds the keys in the page
+            gui.add_command(label, hotkey=key).on_trigger(lambda _, act=act: act())
         self.play_button.on_click(lambda _: self.set_playing(not self.playing))
         self.back_button.on_click(lambda _: self.step(-1))
         self.step_button.on_click(lambda _: self.step(1))
@@ -325,11 +346,35 @@ class Debugger:
         if key != self._drawn:
             self._drawn = key  # before drawing: a frame that fails is not retried in a loop
             self._draw(self.frame_index)
-        if now - self._last_stats > 0.5:
-            self._last_stats = now
+        # Plots, progress and the timeline's colours twice a second (at once for a paused view).
+        if now - self._last_stats > 0.5 or (not self.playing and self._plotted != key):
+            self._last_stats, self._plotted = now, key
             with whole_frame(self.server):
-                self.panels.update_plots(self.session.store, self._truth)
+                self.panels.update_plots(self.session.store, self._truth, self.frame_index)
                 self.panels.stats.content = self.stats_line(now)
+                self._update_progress()
+                self._update_timeline()
+
+    def _update_progress(self) -> None:
+        session = self.session
+        items = session.store.items()
+        percent, line = progress(items, len(self.recording), session.busy_index, session.starting)
+        _assign(self.progress_bar, "value", round(percent, 1))
+        _assign(self.progress_bar, "visible", percent < 100.0)
+        _assign(self.progress_text, "content", line)
+        stale = stale_frames(items, session.params)
+        prompt = "" if not stale else (
+            f"**⟳ parameters changed** after {len(stale)} frames were tracked ({stale[0]}-{stale[-1]}): "
+            f"**Re-track from here** redoes the frames from the shown one on with the new ones")  # fmt: skip
+        _assign(self.retrack_prompt, "content", prompt)
+        _assign(self.retrack_prompt, "visible", bool(stale))
+        _assign(self.retrack_button, "color", "orange" if stale else None)
+
+    def _update_timeline(self) -> None:
+        store = self.session.store
+        if self._statuses[0] != (id(store), store.version):
+            self._statuses = ((id(store), store.version), statuses(store, len(self.recording)))
+        _assign(self.timeline, "content", strip_html(self._statuses[1], self.frame_index))
 
     def _draw(self, index: int, replay: bool = False) -> None:
         """Send one frame: every layer, the images, the frame line and slider, as one update."""
@@ -341,6 +386,7 @@ class Debugger:
             if not replay:
                 self.panels.show_frame(frame, stored, len(self.recording))
                 self.frame_slider.value = index
+                self._update_timeline()
 
     def playback_fps(self, now: float | None = None) -> float:
         """Frames shown per second while playing, over the last 30 advances (0 when stopped)."""
@@ -352,7 +398,7 @@ class Debugger:
 
     def stats_line(self, now: float | None = None) -> str:
         """Tracker fps, hypotheses, the solver's iterations and residual and accepted detections of
-        the shown frame, playback rate, progress."""
+        the shown frame, playback rate, and why tracking stopped if it did."""
         session = self.session
         recent = session.store.items()[-10:]
         tracker_fps = len(recent) / sum(s.seconds for s in recent) if recent else 0.0
@@ -364,14 +410,8 @@ class Debugger:
             solver = (f"solver {d.solver_iterations} iterations, "
                       f"residual {d.solver_residual_m * 1000:.0f} mm · ")
         accepted = 0 if stored is None else sum(d.status == "accepted" for d in detections_of(stored.result))
-        if session.error is not None:
-            worker = f"⚠ {session.error}"
-        elif session.busy_index is not None:
-            worker = f"tracking frame {session.busy_index}"
-        else:
-            worker = "all tracked" if session.finished else "idle"
+        error = "" if session.error is None else f" · ⚠ {session.error}"  # progress is under the slider
         return (
             f"tracker **{tracker_fps:.2f} fps** · {hypotheses} hypotheses/frame · {solver}"
-            f"{accepted} accepted detections · playback {self.playback_fps(now):.1f} fps · "
-            f"tracked {len(session.store)}/{len(self.recording)} ({worker})"
+            f"{accepted} accepted detections · playback {self.playback_fps(now):.1f} fps{error}"
         )

@@ -55,6 +55,24 @@ def series(store: ResultStore, gt: np.ndarray | None) -> dict[str, np.ndarray]:
     return out
 
 
+CURSOR = {"label": "shown frame", "stroke": "#888888", "width": 1}
+
+
+def with_cursor(x: np.ndarray, ys: tuple[np.ndarray, ...], shown: int) -> tuple[np.ndarray, ...]:
+    """A plot's data with a vertical line at frame `shown`: the frame three times over (its values
+    repeated, so the curves do not change) and a last series that rises from the lowest value to
+    the highest there and lies on the lowest elsewhere (uPlot takes no NaN to leave gaps with)."""
+    at = int(np.searchsorted(x, shown))
+    source = min(at, len(x) - 1)  # a frame not plotted takes its right neighbour's values
+    x3 = np.insert(x, at, [shown] * 3)
+    ys3 = tuple(np.insert(y, at, [y[source]] * 3) for y in ys)
+    finite = np.concatenate([y[np.isfinite(y)] for y in ys])
+    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    cursor = np.full(len(x3), lo)
+    cursor[at + 1] = hi
+    return (x3, *ys3, cursor)
+
+
 class Panels:
     """A docked panel left of the scene with the images, plots and stats of the session."""
 
@@ -70,14 +88,17 @@ class Panels:
             self.stats = gui.add_markdown("")
             x_scale = {"x": {"time": False}}
             axes = ({}, {"size": 64})  # room for the sign of large negative numbers
-            empty = (np.zeros(1), np.zeros(1))
+            empty3 = (np.zeros(1),) * 3
             self.error_plot = gui.add_uplot(
-                empty, ({"label": "frame"}, {"label": "joint error (mm)", "stroke": "#d62828", "width": 1.5}),
+                empty3,
+                ({"label": "frame"}, {"label": "joint error (mm)", "stroke": "#d62828", "width": 1.5},
+                 CURSOR),
                 title="mean joint error vs ground truth (mm)", scales=x_scale, axes=axes, height=150,
                 visible=has_truth,
             )  # fmt: skip
             self.loglik_plot = gui.add_uplot(
-                empty, ({"label": "frame"}, {"label": "log-likelihood", "stroke": "#1d3557", "width": 1.5}),
+                empty3,
+                ({"label": "frame"}, {"label": "log-likelihood", "stroke": "#1d3557", "width": 1.5}, CURSOR),
                 title="log-likelihood", scales=x_scale, axes=axes, height=150,
             )  # fmt: skip
             stage_series = tuple(
@@ -85,20 +106,20 @@ class Panels:
                 for stage, colour in zip(STAGES, _STAGE_COLOURS, strict=True)
             )
             self.time_plot = gui.add_uplot(
-                (np.zeros(1),) * (len(STAGES) + 1), ({"label": "frame"}, *stage_series),
+                (np.zeros(1),) * (len(STAGES) + 2), ({"label": "frame"}, *stage_series, CURSOR),
                 title="time per stage (ms; automatic starts left out)", scales=x_scale, axes=axes,
                 height=170,
             )  # fmt: skip
             self.solver_plot = gui.add_uplot(
-                (np.zeros(1),) * 3,
+                (np.zeros(1),) * 4,
                 ({"label": "frame"}, {"label": "iterations", "stroke": "#6a4c93", "width": 1.2},
-                 {"label": "residual (mm)", "stroke": "#f77f00", "width": 1.2}),
+                 {"label": "residual (mm)", "stroke": "#f77f00", "width": 1.2}, CURSOR),
                 title="ICP solver: iterations and RMS point-to-body distance (mm)", scales=x_scale,
                 axes=axes, height=150,
             )  # fmt: skip
         self.panel.dock_left()
         self.panel.set_width(400)
-        self._plotted = -1
+        self._plotted: tuple[int, int] | None = None
 
     def remove(self) -> None:
         self.panel.remove()
@@ -110,22 +131,25 @@ class Panels:
         self.images.image = frame_images(frame, stored)
         self.images.label = f"frame {frame.index}: {IMAGES_LABEL}"  # the picture names its frame
 
-    def update_plots(self, store: ResultStore, gt: np.ndarray | None) -> None:
-        """Re-send the plots when the store has changed since the last call."""
-        if store.version == self._plotted:
+    def update_plots(self, store: ResultStore, gt: np.ndarray | None, shown: int) -> None:
+        """Re-send the plots when the store or the shown frame has changed since the last call."""
+        if (store.version, shown) == self._plotted:
             return
-        self._plotted = store.version
+        self._plotted = (store.version, shown)
         data = series(store, gt)
         if len(data["frame"]) == 0:
             return
+        frame = data["frame"]
         if "error_mm" in data and np.isfinite(data["error_mm"]).any():
             ok = np.isfinite(data["error_mm"])  # uPlot wants no NaN: leave frames without truth out
-            self.error_plot.data = (data["frame"][ok], data["error_mm"][ok])
-        self.loglik_plot.data = (data["frame"], data["log_likelihood"])
+            self.error_plot.data = with_cursor(frame[ok], (data["error_mm"][ok],), shown)
+        self.loglik_plot.data = with_cursor(frame, (data["log_likelihood"],), shown)
         tracked = ~data["started"]  # an automatic start takes ten times a frame: it would flatten the rest
         if tracked.any():
-            self.time_plot.data = (data["frame"][tracked], *(data[stage][tracked] for stage in STAGES))
+            stages = tuple(data[stage][tracked] for stage in STAGES)
+            self.time_plot.data = with_cursor(frame[tracked], stages, shown)
         solved = np.isfinite(data["solver_residual_mm"])  # frames the hill climb tracked have none
         if solved.any():
-            self.solver_plot.data = (data["frame"][solved], data["solver_iterations"][solved],
-                                     data["solver_residual_mm"][solved])  # fmt: skip
+            self.solver_plot.data = with_cursor(
+                frame[solved], (data["solver_iterations"][solved], data["solver_residual_mm"][solved]), shown
+            )

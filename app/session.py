@@ -107,6 +107,7 @@ class Session:
         self._smoother: JointSmoother | None = None  # the shown joints', with the tracker
         self.error: str | None = None
         self.busy_index: int | None = None  # the frame the worker is tracking now
+        self.starting = False  # whether that frame is an automatic start (nothing before it to go on)
         self._thread = threading.Thread(target=self._run, name="tracker-worker", daemon=True)
         if start:
             self.start()
@@ -202,6 +203,7 @@ class Session:
                 index, params = self._next, self._params
             if self._tracker is None:
                 self._tracker = self._resumed_tracker(index, params)
+                self.starting = index < n and (index == 0 or self.store.get(index - 1) is None)
             elif self._tracker.params != params:
                 self._tracker.set_params(params)
             if self._smoother is None or self._smoother.strength != params.smoothing:
@@ -212,7 +214,7 @@ class Session:
             t0 = time.perf_counter()
             result = self._tracker.step(self.recording.frame(index))
             seconds = time.perf_counter() - t0
-            self.busy_index = None
+            self.busy_index, self.starting = None, False
             joints = self._smoother.update(result.estimate.joints, result.estimate.time)
             with self._cond:
                 if self._restart is None and not self._stop:

@@ -20,6 +20,7 @@ from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
 from app.session import ResultStore, Session
+from app.timeline import STATUS_COLOURS, UNTRACKED, duration, progress, runs, strip_html
 from tracker.__main__ import main as tracker_main
 from tracker.evidence.association import DetectionOutcome
 from tracker.io.recording import load_recording, save_recording
@@ -141,9 +142,13 @@ def test_the_debugger_tracks_with_the_solver_and_shows_its_iterations(server, tm
         debugger.step(2)
         assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 2)
         assert "solver" in debugger.stats_line() and "iterations" in debugger.stats_line()
-        debugger.panels.update_plots(session.store, None)
-        frames, iterations, residual = debugger.panels.solver_plot.data
-        assert list(frames) == [0, 1, 2, 3] and np.all(iterations > 0) and np.all(residual < 50.0)
+        debugger.panels.update_plots(session.store, None, 2)
+        frames, iterations, residual, cursor = debugger.panels.solver_plot.data
+        assert np.all(iterations > 0) and np.all(residual < 50.0)
+        # The shown frame is marked by a vertical line: frame 2 repeated, the curves unchanged there.
+        assert list(frames) == [0, 1, 2, 2, 2, 2, 3] and len(set(iterations[2:6])) == 1
+        assert cursor.max() == max(iterations.max(), residual.max()) and frames[cursor.argmax()] == 2
+        assert set(cursor[frames != 2]) == {cursor.min()}
     finally:
         debugger.close()
         session.close()
@@ -268,6 +273,39 @@ def test_debugger_steps_through_stored_frames(server, tracked: Session, tmp_path
         assert not debugger.scene.mesh.visible and not debugger.scene.hypotheses.visible
         shown = [c for c in debugger.scene.cloud_levels if c.visible]
         assert debugger.scene.cloud.visible and sum(len(c.points) for c in shown) == 144 * 176
+    finally:
+        debugger.close()
+
+
+def test_the_timeline_shows_each_frame_progress_and_stale_results(server, tracked: Session) -> None:
+    status = ["started", "tracking", "tracking", "lost", UNTRACKED]
+    html = strip_html(status, 3)
+    # One colour run per status run, in frame order, and the mark in the middle of frame 3 of 5.
+    assert [r[0] for r in runs(status)] == ["started", "tracking", "lost", UNTRACKED]
+    assert f"{STATUS_COLOURS['tracking']} 20.000% 60.000%" in html and "left:calc(70.000% - 1px)" in html
+    assert "automatic start" in html and "nobody" not in html  # the legend names what is there
+    items = tracked.store.items()
+    assert progress(items, 6, None, False)[1] == "all 6 frames tracked"
+    percent, line = progress(items[:4], 10, 4, False)
+    per = np.mean([s.seconds for s in items[1:4]])  # the automatic start (frame 0) left out
+    assert percent == 40.0 and f"{per:.2f} s/frame" in line and "left" in line
+    assert progress([], 10, 0, True)[1].startswith("**starting**")
+    assert duration(3725) == "1 h 02 min" and duration(200) == "3 min 20 s"
+
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=False)
+    try:
+        debugger._update_progress()
+        assert not debugger.retrack_prompt.visible and debugger.retrack_button.color is None
+        faster = debugger.session.params.replace_path("search.max_hypotheses", 200)
+        debugger.set_params(faster)  # every frame was tracked with the old parameters: re-track?
+        debugger._update_progress()
+        assert debugger.retrack_prompt.visible
+        assert "6 frames were tracked (0-5)" in debugger.retrack_prompt.content
+        assert debugger.retrack_button.color == "orange"
+        debugger.seek(0)
+        debugger.retrack_here()
+        debugger._update_progress()
+        assert not debugger.retrack_prompt.visible
     finally:
         debugger.close()
 
