@@ -24,6 +24,7 @@ import viser
 from app.delivery import whole_frame
 from app.export import replay_html, write_tracks
 from app.gui import ParamControls
+from app.legends import legend_html
 from app.panels import Panels
 from app.scene import COLOUR_MODES, LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of, to_view
 from app.session import Session
@@ -148,6 +149,8 @@ class Debugger:
             self.k_slider = gui.add_slider(
                 "hypotheses shown", min=1, max=MAX_HYPOTHESES_SHOWN, step=1, initial_value=16
             )
+            with gui.add_folder("Colour legends", expand_by_default=False):
+                self.legend = gui.add_html(legend_html(self.session.params.likelihood.truncation_m))
         self.params_gui = ParamControls(self.server, lambda: self.session.params, self.set_params,
                                         self.static_dir)  # fmt: skip
         with gui.add_folder("Recording and export"):
@@ -369,6 +372,7 @@ class Debugger:
         _assign(self.retrack_prompt, "content", prompt)
         _assign(self.retrack_prompt, "visible", bool(stale))
         _assign(self.retrack_button, "color", "orange" if stale else None)
+        _assign(self.legend, "content", legend_html(session.params.likelihood.truncation_m))
 
     def _update_timeline(self) -> None:
         store = self.session.store
@@ -384,7 +388,8 @@ class Debugger:
         with whole_frame(self.server):
             self.scene.draw(frame, stored, options)
             if not replay:
-                self.panels.show_frame(frame, stored, len(self.recording))
+                on = options.visible
+                self.panels.show_frame(frame, stored, len(self.recording), on["skeleton"], on["detections"])
                 self.frame_slider.value = index
                 self._update_timeline()
 

@@ -6,20 +6,49 @@ span every tracked frame), so playback does not re-send them 25 times a second.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import viser
 
 from app import colours
+from app.scene import BONES, Detection, detections_of
 from app.session import ResultStore, Stored
-from tracker.io.recording import Frame
+from tracker.io.recording import Frame, Intrinsics
 
 STAGES = ("preprocess", "search", "finish", "total")
 IMAGES_LABEL = "measured · rendered · residual"
 _STAGE_COLOURS = ("#2a9d8f", "#e76f51", "#8d99ae", "#264653")
 
 
-def frame_images(frame: Frame, stored: Stored | None) -> np.ndarray:
-    """Measured depth | best rendered depth | residual, side by side, (H, 3W + 4, 3) uint8."""
+OVERLAY_BONE = (255, 255, 255)
+
+
+def draw_overlay(image: np.ndarray, intrinsics: Intrinsics, joints: np.ndarray | None,
+                 joint_colours: np.ndarray | None, detections: list[Detection]) -> None:  # fmt: skip
+    """Draw the shown skeleton (white bones, joints in their confidence colours, as in the 3-D
+    view) and the detections (rings in their class colour, solid when accepted) onto one panel."""
+    if joints is not None:
+        uv = intrinsics.project(joints)
+        for a, b in BONES:
+            if np.isfinite(uv[[a, b]]).all():
+                cv2.line(image, tuple(np.round(uv[a]).astype(int)), tuple(np.round(uv[b]).astype(int)),
+                         OVERLAY_BONE, 1, cv2.LINE_AA)  # fmt: skip
+        for p, colour in zip(uv, joint_colours, strict=True):
+            if np.isfinite(p).all():
+                centre = tuple(np.round(p).astype(int))
+                cv2.circle(image, centre, 2, tuple(int(c) for c in colour), -1, cv2.LINE_AA)
+    for d in detections:
+        p = intrinsics.project(d.position)
+        if np.isfinite(p).all():
+            colour = colours.CLASS_COLOURS.get(d.label, (160, 160, 160))
+            cv2.circle(image, tuple(np.round(p).astype(int)), 4, colour, -1 if d.status == "accepted" else 1,
+                       cv2.LINE_AA)  # fmt: skip
+
+
+def frame_images(frame: Frame, stored: Stored | None, skeleton: bool = True,
+                 detections: bool = True) -> np.ndarray:  # fmt: skip
+    """Measured depth | best rendered depth | residual, side by side, (H, 3W + 4, 3) uint8, each
+    with the shown skeleton and the detections drawn over it when asked."""
     shape = frame.depth.shape
     measured = colours.depth_image(frame.depth, shape, 0.5, 5.0)
     rendered = np.zeros_like(measured)
@@ -30,6 +59,12 @@ def frame_images(frame: Frame, stored: Stored | None) -> np.ndarray:
         if d.residual is not None:
             truncation = stored.params.likelihood.truncation_m
             residual = colours.residual_colours(colours.resize_nearest(d.residual, shape), truncation)
+    if stored is not None and stored.result.has_estimate and (skeleton or detections):
+        joints = stored.joints if skeleton else None
+        confidence = colours.confidence_colours(stored.result.estimate.joint_confidence)
+        dets = detections_of(stored.result) if detections else []
+        for panel in (measured, rendered, residual):
+            draw_overlay(panel, frame.intrinsics, joints, confidence, dets)
     gap = np.full((shape[0], 2, 3), 255, np.uint8)
     return np.concatenate([measured, gap, rendered, gap, residual], axis=1)
 
@@ -124,11 +159,13 @@ class Panels:
     def remove(self) -> None:
         self.panel.remove()
 
-    def show_frame(self, frame: Frame, stored: Stored | None, n_frames: int) -> None:
-        """The images and frame line of the shown frame."""
+    def show_frame(self, frame: Frame, stored: Stored | None, n_frames: int, skeleton: bool = True,
+                   detections: bool = True) -> None:  # fmt: skip
+        """The images (with the skeleton and detections over them, as the layers say) and the
+        frame line of the shown frame."""
         status = "not tracked yet" if stored is None else stored.result.estimate.status
         self.frame_text.content = f"**frame {frame.index}** of {n_frames} · t = {frame.time:.2f} s · {status}"
-        self.images.image = frame_images(frame, stored)
+        self.images.image = frame_images(frame, stored, skeleton, detections)
         self.images.label = f"frame {frame.index}: {IMAGES_LABEL}"  # the picture names its frame
 
     def update_plots(self, store: ResultStore, gt: np.ndarray | None, shown: int) -> None:

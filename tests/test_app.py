@@ -18,6 +18,8 @@ from app.debugger import Debugger
 from app.delivery import window_messages
 from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
+from app.legends import legend_html
+from app.panels import frame_images
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
 from app.session import ResultStore, Session
 from app.timeline import STATUS_COLOURS, UNTRACKED, duration, progress, runs, strip_html
@@ -308,6 +310,43 @@ def test_the_timeline_shows_each_frame_progress_and_stale_results(server, tracke
         assert not debugger.retrack_prompt.visible
     finally:
         debugger.close()
+
+
+def test_the_images_show_the_skeleton_and_detections_over_them(tracked: Session) -> None:
+    frame, stored = tracked.recording.frame(3), tracked.store.get(3)
+    plain = frame_images(frame, stored, skeleton=False, detections=False)
+    skeleton = frame_images(frame, stored, detections=False)
+    w = frame.depth.shape[1]
+    uv = np.round(frame.intrinsics.project(stored.joints)).astype(int)
+    colour = colours.confidence_colours(stored.result.estimate.joint_confidence).astype(int)
+    for panel in range(3):  # measured, rendered, residual: each joint at its pixel in its colour
+        x0 = panel * (w + 2)
+        for j, (u, v) in enumerate(uv):
+            near = np.abs(uv - uv[j]).max(axis=1) <= 3  # a neighbour's dot may cover it
+            assert np.abs(skeleton[v, x0 + u].astype(int) - colour[near]).max(axis=1).min() <= 40
+    drawn = frame_images(frame, stored)
+    changed = np.abs(drawn.astype(int) - plain).max(axis=2) > 30
+    assert 0.002 < changed.mean() < 0.2  # lines and dots, not a repainted image
+    dets = detections_of(stored.result)
+    ring = frame_images(frame, stored, skeleton=False)  # detections alone: their class colours
+    u, v = np.round(frame.intrinsics.project(dets[0].position)).astype(int)
+    patch = ring[v - 5:v + 6, u - 5:u + 6].reshape(-1, 3).astype(int)
+    assert np.abs(patch - colours.CLASS_COLOURS[dets[0].label]).max(axis=1).min() <= 40
+
+
+def test_every_colour_map_has_a_legend_made_from_it() -> None:
+    html = legend_html(0.1)
+    titles = ("depth", "residual", "segmentation", "joint confidence", "hypothesis score", "detection class",
+              "joint error")  # fmt: skip
+    assert all(f"<b>{title}" in html for title in titles)
+    assert "-100 mm" in html and "+100 mm" in html  # the residual's scale is the truncation's
+
+    def hexes(rgb) -> str:
+        return "#" + "".join(f"{int(c):02x}" for c in rgb)
+
+    assert hexes(colours.depth_colours(np.float32(0.5), 0.5, 5.0)) in html  # from the maps themselves
+    assert all(hexes(c) in html for c in colours.CLASS_COLOURS.values())
+    assert all(hexes(colours.LABEL_COLOURS[k]) in html for k in range(4))
 
 
 def test_exports_have_one_row_per_frame(tracked: Session, tmp_path: Path) -> None:

@@ -372,3 +372,23 @@ def test_a_seek_shows_every_layer_of_one_frame(page, live) -> None:
     assert shown and shown[-1]["line"] == frames[1] and None not in (shown[-1]["cloud"], shown[-1]["mesh"])
     assert shown[-1]["cloud"] == {frames[1]}  # the cloud's first point (sensor noise) tells frames apart
     assert len({s["line"] for s in shown}) >= 2  # the samples saw the page change frames
+
+
+def test_keyboard_shortcuts_play_step_and_jump(page, live) -> None:
+    debugger, _ = live
+    page.evaluate("document.activeElement?.blur()")  # keys typed into a control are the control's
+    page.get_by_text("space", exact=True).first.wait_for()  # the help line lists the keys
+    debugger.seek(1)
+    assert wait_until(lambda: debugger.frame_index == 1)
+    page.keyboard.press("ArrowRight")
+    assert wait_until(lambda: debugger.frame_index == 2, 30)
+    page.keyboard.press("ArrowLeft")
+    assert wait_until(lambda: debugger.frame_index == 1, 30)
+    page.keyboard.press("End")
+    assert wait_until(lambda: debugger.frame_index == len(debugger.recording) - 1, 30)
+    page.keyboard.press("Home")
+    assert wait_until(lambda: debugger.frame_index == 0, 30)
+    page.keyboard.press("Space")
+    assert wait_until(lambda: debugger.playing, 30)
+    page.keyboard.press("Space")
+    assert wait_until(lambda: not debugger.playing, 30)
