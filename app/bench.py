@@ -12,10 +12,11 @@ panel images, measures over repeated passes through the stored frames:
 - playback: frames per second a Debugger shows while playing the stored frames at the
   recording's rate, with a headless Chromium connected when /usr/bin/chromium exists;
 - GUI round trip while tracking: the whole recording tracked with the default parameters (the
-  automatic start, then frame after frame) while a headless Chromium ticks the "point cloud"
-  checkbox again and again (after two that are not counted); milliseconds from the click in the
+  automatic start, then frame after frame; timed once the first frame is in, so that new frames
+  reach the page meanwhile) while a headless Chromium ticks the "point cloud"
+  checkbox again and again (the first two rounds not counted); milliseconds from the click in the
   page to the page holding the cloud hidden (or shown) again, median and 95th percentile: what a
-  person feels; in a 1280x800 page and in a 640x400 one (Chromium draws WebGL in software here,
+  person feels; a 1280x800 page and a 640x400 one in turn (Chromium draws WebGL in software here,
   so the page's size shows how much of the time is the browser drawing).
 """
 
@@ -176,7 +177,7 @@ def measure_gui_round_trip(recording: Recording, trials: int) -> dict[str, float
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     session = Session(recording, TrackerParams())
     debugger = Debugger(server, session, fine_mesh=False, autoplay=True)
-    latencies: dict[tuple[int, int], list[float]] = {}
+    latencies: dict[tuple[int, int], list[float]] = {size: [] for size in VIEWPORTS}
     try:
         with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
             browser = p.chromium.launch_persistent_context(
@@ -188,17 +189,21 @@ def measure_gui_round_trip(recording: Recording, trials: int) -> dict[str, float
             page.wait_for_function("'/world/cloud' in (window.__viserSceneTree?.getState() ?? {})",
                                    timeout=120000)  # fmt: skip
             page.get_by_text("point cloud", exact=True).wait_for(timeout=60000)
+            # Timed while frames stream in: past the automatic start, when the page is idle.
+            session.wait_for(1, 600)
+            before = len(session.store)
             rng = np.random.default_rng(0)
-            for size in VIEWPORTS:
-                page.set_viewport_size({"width": size[0], "height": size[1]})
-                latencies[size] = []
-                for trial in range(WARM_UP + trials):  # the first ones meet the page's own start-up work
+            for trial in range(WARM_UP + trials):  # the first ones meet the page's own start-up work
+                for size in VIEWPORTS:  # in turn, so both sizes meet the same phases of tracking
+                    page.set_viewport_size({"width": size[0], "height": size[1]})
+                    page.evaluate(ROUND_TRIP_JS, ["point cloud", "/world/cloud"])  # after the resize's redraw
+                    time.sleep(float(rng.uniform(0.1, 0.4)))
                     ms = page.evaluate(ROUND_TRIP_JS, ["point cloud", "/world/cloud"])
                     if trial >= WARM_UP:
                         latencies[size].append(float("inf") if ms is None else float(ms))
-                    time.sleep(float(rng.uniform(0.2, 0.6)))
+                    time.sleep(float(rng.uniform(0.1, 0.4)))
             browser.close()
-        tracked = len(session.store)
+        tracked = len(session.store) - before
     finally:
         debugger.close(wait_s=2.0)
         server.stop()
@@ -216,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=8, help="frames to track and cycle through (default 8)")
     p.add_argument("--passes", type=int, default=12, help="passes through them for the timing (default 12)")
     p.add_argument("--hypotheses", type=int, default=16, help="hypotheses drawn per frame (default 16)")
-    p.add_argument("--trials", type=int, default=20, help="GUI round trips timed while tracking (default 20)")
+    p.add_argument("--trials", type=int, default=12,
+                   help="GUI round trips timed per page size while tracking (default 12)")
     p.add_argument("--out", help="also write the numbers to this JSON file")
     args = p.parse_args(argv)
     full = load_recording(args.recording)

@@ -84,9 +84,10 @@ class Debugger:
         self._advances: deque[float] = deque(maxlen=30)
         self.meshes = MeshCache(fine_mesh)
         server.scene.set_up_direction("+z")
-        # Shadows double the page's draw calls for little use around a point cloud; software WebGL
-        # (a machine without a GPU) answers every change twice as late with them.
+        # Software WebGL (a machine without a GPU) draws the page: shadows double its draw calls and
+        # the environment map's lighting doubles the time a change takes to show (app.bench).
         server.scene.configure_default_lights(True, cast_shadow=False)
+        server.scene.configure_environment_map(hdri=None)
         server.gui.configure_theme(control_width="medium", show_share_button=False)
         server.gui.main_panel.dock_right()  # with the views docked left, the scene sits between
         self.session = session

@@ -90,7 +90,7 @@ def series(store: ResultStore, gt: np.ndarray | None) -> dict[str, np.ndarray]:
     return out
 
 
-CURSOR = {"label": "shown frame", "stroke": "#888888", "width": 1}
+CURSOR = {"label": "shown frame", "stroke": "#888888", "width": 1, "points": {"show": False}}
 
 
 def with_cursor(x: np.ndarray, ys: tuple[np.ndarray, ...], shown: int) -> tuple[np.ndarray, ...]:

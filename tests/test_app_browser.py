@@ -201,6 +201,8 @@ def test_screenshot_shows_the_body(page, live, tmp_path: Path) -> None:
     if page.get_by_text("max_passes", exact=True).count():
         open_folder(page, "Parameters")  # folded again, so the picture shows playback and layers
     debugger.opacity_slider.value = 0.7  # the skeleton and the hypotheses show through the body
+    open_folder(page, "Colour legends")  # the picture explains its colours
+    page.get_by_text("hypothesis score (hypotheses)", exact=True).wait_for()
     page.set_viewport_size({"width": 1400, "height": 900})
     page.wait_for_function(
         "key => window.__viserSceneTree.getState()[key]?.visibility !== false", arg="/world/body/mesh",
@@ -221,6 +223,7 @@ def test_screenshot_shows_the_body(page, live, tmp_path: Path) -> None:
         without = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"), np.int16)
     finally:
         debugger.layer_boxes["body mesh"].value = True
+        open_folder(page, "Colour legends")
     assert with_body.std() > 20  # not blank
     # The 3-D view between the side panel (its images end near its right edge) and the controls;
     # the panels themselves change as tracking goes on.
