@@ -45,11 +45,28 @@ def runs(values: list[str]) -> list[tuple[str, int, int]]:
     return out
 
 
+STRIP_BINS = 400  # at most this many stretches of the strip: it is re-sent with every frame
+SEVERITY = ("lost", "no_subject", UNTRACKED, "started", "tracking")  # what a stretch shows first
+
+
+def binned(status: list[str], bins: int = STRIP_BINS) -> list[str]:
+    """`status` in at most `bins` stretches of equal length, each the most severe status in it,
+    so that one lost frame in a long recording still shows."""
+    if len(status) <= bins:
+        return status
+    edges = np.linspace(0, len(status), bins + 1).astype(int)
+    rank = {v: i for i, v in enumerate(SEVERITY)}
+    return [min(status[a:b], key=lambda v: rank.get(v, 0))
+            for a, b in zip(edges[:-1], edges[1:], strict=True)]  # fmt: skip
+
+
 def strip_html(status: list[str], shown: int) -> str:
     """A bar coloured per frame by status with a mark on the shown frame, and its legend."""
     n = max(len(status), 1)
-    stops = ", ".join(f"{STATUS_COLOURS.get(v, '#888')} {100 * a / n:.3f}% {100 * b / n:.3f}%"
-                      for v, a, b in runs(status))  # fmt: skip
+    bins = binned(status)
+    scale = 100 / max(len(bins), 1)
+    stops = ", ".join(f"{STATUS_COLOURS.get(v, '#888')} {scale * a:.3f}% {scale * b:.3f}%"
+                      for v, a, b in runs(bins))  # fmt: skip
     cursor = 100 * (shown + 0.5) / n
     present = [v for v in STATUS_COLOURS if v in status]
     legend = " ".join(

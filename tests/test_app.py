@@ -22,7 +22,7 @@ from app.legends import legend_html
 from app.panels import frame_images
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
 from app.session import ResultStore, Session
-from app.timeline import STATUS_COLOURS, UNTRACKED, duration, progress, runs, strip_html
+from app.timeline import STATUS_COLOURS, UNTRACKED, binned, duration, progress, runs, strip_html
 from tracker.__main__ import main as tracker_main
 from tracker.evidence.association import DetectionOutcome
 from tracker.io.recording import load_recording, save_recording
@@ -286,6 +286,9 @@ def test_the_timeline_shows_each_frame_progress_and_stale_results(server, tracke
     assert [r[0] for r in runs(status)] == ["started", "tracking", "lost", UNTRACKED]
     assert f"{STATUS_COLOURS['tracking']} 20.000% 60.000%" in html and "left:calc(70.000% - 1px)" in html
     assert "automatic start" in html and "nobody" not in html  # the legend names what is there
+    long = ["tracking"] * 5000
+    long[1234] = "lost"  # one lost frame of 5,000 still shows, in a strip of 400 stretches
+    assert len(binned(long)) == 400 and binned(long).count("lost") == 1 and binned(long)[98] == "lost"
     items = tracked.store.items()
     assert progress(items, 6, None, False)[1] == "all 6 frames tracked"
     percent, line = progress(items[:4], 10, 4, False)
