@@ -23,6 +23,7 @@ from tracker.io.recording import Frame, Intrinsics
 from tracker.model.body import BodyModel
 from tracker.model.shape import BodyShape
 from tracker.model.skin import SkinnedMesh
+from tracker.observe.preprocess import SUBJECT
 from tracker.result import FrameResult
 
 # Bones of the contract's joint vocabulary, as index pairs, for drawing skeletons.
@@ -73,6 +74,52 @@ def detections_of(result: FrameResult) -> list[Detection]:
     judged = [(o.detection, o.status) for o in d.outcomes] or [(det, "detected") for det in d.detections]
     return [Detection(det.label, np.asarray(det.position, np.float32), float(det.score), status)
             for det, status in judged]  # fmt: skip
+
+
+DETECTION_RADIUS = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035, "ignored": 0.03}
+DETECTION_OPACITY = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25, "ignored": 0.15}
+
+
+def detection_radii(dets: Sequence[Detection]) -> list[float]:
+    """The sphere radius of each detection: what association made of it, shown by size."""
+    return [DETECTION_RADIUS.get(d.status, 0.035) for d in dets]
+
+
+@dataclass(frozen=True)
+class LabelGroup:
+    """One label for detections close together: their lines, where it sits (camera frame, on the
+    top of the highest sphere) and which corner of the text sits there."""
+
+    text: str
+    position: np.ndarray
+    anchor: str
+
+
+LABEL_MERGE_M = 0.2  # detections closer than this share one label
+
+
+def label_groups(dets: Sequence[Detection], radii: Sequence[float]) -> list[LabelGroup]:
+    """Labels for `dets` (spheres of `radii`) that cannot overlap into unreadable text: detections
+    within LABEL_MERGE_M of each other share one label, a line each (best score first), and labels
+    left of the middle grow to the left, the others to the right."""
+    groups: list[list[int]] = []
+    for i in np.argsort([-d.score for d in dets], kind="stable"):
+        near = [g for g in groups if min(np.linalg.norm(dets[i].position - dets[j].position) for j in g)
+                < LABEL_MERGE_M]  # fmt: skip
+        if near:
+            near[0].append(int(i))
+        else:
+            groups.append([int(i)])
+    middle = float(np.median([d.position[0] for d in dets])) if dets else 0.0
+    out = []
+    for g in groups:
+        top = min(g, key=lambda j: dets[j].position[1] - radii[j])  # camera y points down
+        x = float(np.mean([dets[j].position[0] for j in g]))
+        anchor = "bottom-center" if len(groups) == 1 else ("bottom-right" if x < middle else "bottom-left")
+        text = "\n".join(f"{dets[j].label} {dets[j].score:.2f} {dets[j].status}" for j in g)
+        position = dets[top].position - np.float32([0.0, radii[top] + 0.01, 0.0])
+        out.append(LabelGroup(text, position.astype(np.float32), anchor))
+    return out
 
 
 def to_view(points_camera: np.ndarray) -> np.ndarray:
@@ -159,9 +206,14 @@ class SceneLayers:
         self._models: dict[BodyShape, BodyModel] = {}
         self._visible: dict[str, bool] = {}
         self.world = scene.add_frame("/world", wxyz=WORLD_WXYZ, show_axes=False)
-        self.cloud = scene.add_point_cloud(
-            "/world/cloud", _EMPTY_P, (0, 0, 0), point_size=0.007, precision="float32", point_shape="square"
-        )
+        self.cloud = scene.add_frame("/world/cloud", show_axes=False)
+        palette = colours.depth_palette()
+        self.cloud_levels = [
+            scene.add_point_cloud(f"/world/cloud/{k}", _EMPTY_P, palette[min(k, len(palette) - 1)],
+                                  point_size=0.007, precision="float32", point_shape="square", visible=False)
+            for k in range(colours.CLOUD_LEVELS + 1)
+        ]  # fmt: skip
+        self._palette = "depth"
         self._mesh_key: tuple[BodyShape, int] | None = None
         self.mesh: viser.MeshSkinnedHandle = self._add_mesh(BodyShape(), visible=False)
         self.joints = scene.add_batched_meshes_simple(
@@ -253,24 +305,35 @@ class SceneLayers:
         return self._models[shape]
 
     def _draw_cloud(self, frame: Frame, stored: Stored | None, options: DrawOptions) -> None:
+        """The depth points, one point cloud per colour level (colours.levels says why)."""
         result = None if stored is None else stored.result
         s = options.cloud_stride
         depth = frame.depth[::s, ::s]
         mask = depth > 0
-        points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask]
+        points = frame.intrinsics.backproject(frame.depth)[::s, ::s][mask].astype(np.float32)
         mode = options.colour_mode if result is not None else "depth"
-        if mode == "residual" and result.diagnostics.residual is not None:
+        if mode == "residual" and result.diagnostics.residual is None:
+            mode = "depth"
+        if mode == "residual":
             full = colours.resize_nearest(result.diagnostics.residual, frame.depth.shape)[::s, ::s]
-            cols_rgb = colours.residual_colours(full[mask], stored.params.likelihood.truncation_m)
+            t = stored.params.likelihood.truncation_m
+            level, palette = colours.levels(full[mask], -t, t), colours.residual_palette()
         elif mode == "segmentation":  # the labels are at the working resolution
             labels = colours.resize_nearest(result.diagnostics.preprocessed.labels, frame.depth.shape)
-            cols_rgb = colours.label_colours(labels[::s, ::s][mask])
+            level, palette = labels[::s, ::s][mask].astype(np.int16), colours.LABEL_COLOURS[:SUBJECT + 1]
         else:
-            cols_rgb = colours.depth_colours(depth[mask], 0.5, 5.0)
-        if len(points) == 0:
-            points, cols_rgb = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8)
-        self.cloud.points = points.astype(np.float32)
-        self.cloud.colors = cols_rgb
+            level, palette = colours.levels(depth[mask], 0.5, 5.0), colours.depth_palette()
+        if self._palette != mode:  # colours only when the map changes
+            self._palette = mode
+            for handle, colour in zip(self.cloud_levels, palette, strict=False):
+                handle.colors = colour
+        counts = np.bincount(level, minlength=len(self.cloud_levels))
+        parts = np.split(points[np.argsort(level, kind="stable")], np.cumsum(counts)[:-1])
+        for k, (handle, part) in enumerate(zip(self.cloud_levels, parts, strict=True)):
+            shown = k < len(palette) and len(part) > 0
+            if shown:
+                handle.points = part
+            self._show(handle, shown)
 
     def _add_mesh(self, shape: BodyShape, visible: bool) -> viser.MeshSkinnedHandle:
         mesh, final = self.meshes.get(shape)
@@ -306,9 +369,12 @@ class SceneLayers:
         ok = np.isfinite(centres).all(axis=1)
         n = int(ok.sum())
         handle.batched_positions = centres[ok].astype(np.float32)
-        handle.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
+        if len(handle.batched_wxyzs) != n:  # unturned spheres: only their number changes
+            handle.batched_wxyzs = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (n, 1))
         scale = np.broadcast_to(np.asarray(radius, np.float32), (len(centres),))[ok]
-        handle.batched_scales = np.repeat(scale[:, None], 3, axis=1)
+        scales = np.repeat(scale[:, None], 3, axis=1)
+        if not np.array_equal(handle.batched_scales, scales):  # every message a frame saves counts
+            handle.batched_scales = scales
         colour = np.asarray(colour, np.uint8)
         handle.batched_colors = colour[ok] if colour.ndim == 2 else np.tile(colour, (n, 1))
         if opacities is not None:
@@ -346,27 +412,30 @@ class SceneLayers:
 
     def _draw_detections(self, dets: list[Detection], show: bool) -> None:
         """Spheres coloured by class; accepted big and opaque, pruned fainter, rejected faint and small."""
-        size = {"accepted": 0.06, "detected": 0.05, "pruned": 0.045, "rejected": 0.035, "ignored": 0.03}
-        alpha = {"accepted": 1.0, "detected": 0.8, "pruned": 0.55, "rejected": 0.25, "ignored": 0.15}
+        alpha = DETECTION_OPACITY
         if show and dets:
             self._set_spheres(
                 self.detections, np.array([d.position for d in dets]),
-                np.array([size.get(d.status, 0.035) for d in dets]),
+                np.array(detection_radii(dets)),
                 np.array([colours.CLASS_COLOURS.get(d.label, (160, 160, 160)) for d in dets]),
                 np.array([alpha.get(d.status, 0.25) for d in dets]),
             )  # fmt: skip
         self._show(self.detections, show and bool(dets))
-        while len(self._labels) < len(dets):
+        groups = label_groups(dets, detection_radii(dets)) if show else []
+        while len(self._labels) < len(groups):
             self._labels.append(self.server.scene.add_label(
                 f"/world/detections/labels/{len(self._labels)}", "", font_screen_scale=0.8,
                 anchor="bottom-center", visible=False,
             ))  # fmt: skip
         for i, label in enumerate(self._labels):
-            if i < len(dets) and show:
-                d = dets[i]
-                label.text = f"{d.label} {d.score:.2f} {d.status}"
-                label.position = tuple(float(v) for v in d.position + np.float32([0, -0.08, 0]))
-            self._show(label, i < len(dets) and show)
+            if i < len(groups):
+                group = groups[i]
+                if label.text != group.text:
+                    label.text = group.text
+                if label.anchor != group.anchor:
+                    label.anchor = group.anchor
+                label.position = tuple(float(v) for v in group.position)
+            self._show(label, i < len(groups))
 
     def _place_floor(self, plane: np.ndarray, near: np.ndarray | None) -> None:
         """Lay the grid in the floor plane, centred below the subject (or ahead of the camera)."""

@@ -15,10 +15,14 @@ from app import colours
 from app.__main__ import debugger_params, main
 from app.bench import FAST
 from app.debugger import Debugger
+from app.delivery import window_messages
 from app.export import joints_csv, track_result, write_tracks
 from app.gui import ParamControls, walk
+from app.legends import legend_html
+from app.panels import frame_images
 from app.scene import LAYERS, DrawOptions, MeshCache, SceneLayers, detections_of
 from app.session import ResultStore, Session
+from app.timeline import STATUS_COLOURS, UNTRACKED, binned, duration, progress, runs, strip_html
 from tracker.__main__ import main as tracker_main
 from tracker.evidence.association import DetectionOutcome
 from tracker.io.recording import load_recording, save_recording
@@ -140,9 +144,13 @@ def test_the_debugger_tracks_with_the_solver_and_shows_its_iterations(server, tm
         debugger.step(2)
         assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 2)
         assert "solver" in debugger.stats_line() and "iterations" in debugger.stats_line()
-        debugger.panels.update_plots(session.store, None)
-        frames, iterations, residual = debugger.panels.solver_plot.data
-        assert list(frames) == [0, 1, 2, 3] and np.all(iterations > 0) and np.all(residual < 50.0)
+        debugger.panels.update_plots(session.store, None, 2)
+        frames, iterations, residual, cursor = debugger.panels.solver_plot.data
+        assert np.all(iterations > 0) and np.all(residual < 50.0)
+        # The shown frame is marked by a vertical line: frame 2 repeated, the curves unchanged there.
+        assert list(frames) == [0, 1, 2, 2, 2, 2, 3] and len(set(iterations[2:6])) == 1
+        assert cursor.max() == max(iterations.max(), residual.max()) and frames[cursor.argmax()] == 2
+        assert set(cursor[frames != 2]) == {cursor.min()}
     finally:
         debugger.close()
         session.close()
@@ -191,9 +199,36 @@ def test_detections_are_drawn_with_what_association_made_of_them(server, tracked
     assert scene.detections.visible and scene.detections.batched_positions.shape == (2, 3)
     assert tuple(scene.detections.batched_colors[0]) == colours.CLASS_COLOURS["head"]
     assert [label.text for label in scene._labels] == ["head 0.90 accepted", "hand 0.70 pruned"]
+    # Each label sits on the top of its sphere (camera y points down) and grows away from the other.
+    np.testing.assert_allclose(scene._labels[0].position, (0.0, -0.6 - 0.06 - 0.01, 3.3), atol=1e-6)
+    assert (scene._labels[0].anchor, scene._labels[1].anchor) == ("bottom-right", "bottom-left")
+    feet = [Detection("foot", (0.1, 0.9, 3.0), 0.5, (90, 130), (0.0, 1.0), 0.5),
+            Detection("foot", (0.15, 0.88, 3.05), 0.8, (92, 130), (0.0, 1.0), 0.5)]  # fmt: skip
+    close = replace(stored.result, diagnostics=replace(d, outcomes=[], detections=feet))
+    scene.draw(tracked.recording.frame(2), replace(stored, result=close), options)
+    shown = [label for label in scene._labels if label.visible]  # two feet 7 cm apart: one label
+    assert [label.text for label in shown] == ["foot 0.80 detected\nfoot 0.50 detected"]
     empty = replace(stored.result, diagnostics=replace(d, outcomes=[], detections=[]))
     scene.draw(tracked.recording.frame(2), replace(stored, result=empty), options)
     assert not scene.detections.visible and not any(label.visible for label in scene._labels)
+
+
+def test_a_frame_fits_in_one_websocket_message(server, tracked: Session) -> None:
+    """viser applies one websocket message at once in the page and puts at most
+    `window_messages` in one; a frame with more would reach the page in pieces."""
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=False)
+    buffer = server._websock_server.get_message_buffer()
+    try:
+        counts = []
+        for index in (0, 1, 2, 3):  # the first shows every layer's nodes, the rest only update them
+            with debugger._lock:  # nothing else of the playback thread's in between
+                first = buffer.message_counter
+                debugger.draw_now(index)
+                counts.append(buffer.message_counter - first)
+        assert min(counts) > 30 and max(counts) < window_messages(server), counts  # 18 bones alone take 36
+        assert max(counts[1:]) < 0.8 * window_messages(server), counts
+    finally:
+        debugger.close()
 
 
 def test_hypotheses_are_drawn_as_the_tracker_posed_them(server, tracked: Session) -> None:
@@ -238,9 +273,83 @@ def test_debugger_steps_through_stored_frames(server, tracked: Session, tmp_path
         assert wait_until(lambda: debugger._drawn is not None and debugger._drawn[1] == 1)
         assert debugger.session.store.get(1).result.estimate.status == "no_subject"
         assert not debugger.scene.mesh.visible and not debugger.scene.hypotheses.visible
-        assert debugger.scene.cloud.visible and len(debugger.scene.cloud.points) == 144 * 176
+        shown = [c for c in debugger.scene.cloud_levels if c.visible]
+        assert debugger.scene.cloud.visible and sum(len(c.points) for c in shown) == 144 * 176
     finally:
         debugger.close()
+
+
+def test_the_timeline_shows_each_frame_progress_and_stale_results(server, tracked: Session) -> None:
+    status = ["started", "tracking", "tracking", "lost", UNTRACKED]
+    html = strip_html(status, 3)
+    # One colour run per status run, in frame order, and the mark in the middle of frame 3 of 5.
+    assert [r[0] for r in runs(status)] == ["started", "tracking", "lost", UNTRACKED]
+    assert f"{STATUS_COLOURS['tracking']} 20.000% 60.000%" in html and "left:calc(70.000% - 1px)" in html
+    assert "automatic start" in html and "nobody" not in html  # the legend names what is there
+    long = ["tracking"] * 5000
+    long[1234] = "lost"  # one lost frame of 5,000 still shows, in a strip of 400 stretches
+    assert len(binned(long)) == 400 and binned(long).count("lost") == 1 and binned(long)[98] == "lost"
+    items = tracked.store.items()
+    assert progress(items, 6, None, False)[1] == "all 6 frames tracked"
+    percent, line = progress(items[:4], 10, 4, False)
+    per = np.mean([s.seconds for s in items[1:4]])  # the automatic start (frame 0) left out
+    assert percent == 40.0 and f"{per:.2f} s/frame" in line and "left" in line
+    assert progress([], 10, 0, True)[1].startswith("**starting**")
+    assert duration(3725) == "1 h 02 min" and duration(200) == "3 min 20 s"
+
+    debugger = Debugger(server, copied_session(tracked), fine_mesh=False, autoplay=False)
+    try:
+        debugger._update_progress()
+        assert not debugger.retrack_prompt.visible and debugger.retrack_button.color is None
+        faster = debugger.session.params.replace_path("search.max_hypotheses", 200)
+        debugger.set_params(faster)  # every frame was tracked with the old parameters: re-track?
+        debugger._update_progress()
+        assert debugger.retrack_prompt.visible
+        assert "6 frames were tracked (0-5)" in debugger.retrack_prompt.content
+        assert debugger.retrack_button.color == "orange"
+        debugger.seek(0)
+        debugger.retrack_here()
+        debugger._update_progress()
+        assert not debugger.retrack_prompt.visible
+    finally:
+        debugger.close()
+
+
+def test_the_images_show_the_skeleton_and_detections_over_them(tracked: Session) -> None:
+    frame, stored = tracked.recording.frame(3), tracked.store.get(3)
+    plain = frame_images(frame, stored, skeleton=False, detections=False)
+    skeleton = frame_images(frame, stored, detections=False)
+    w = frame.depth.shape[1]
+    uv = np.round(frame.intrinsics.project(stored.joints)).astype(int)
+    colour = colours.confidence_colours(stored.result.estimate.joint_confidence).astype(int)
+    for panel in range(3):  # measured, rendered, residual: each joint at its pixel in its colour
+        x0 = panel * (w + 2)
+        for j, (u, v) in enumerate(uv):
+            near = np.abs(uv - uv[j]).max(axis=1) <= 3  # a neighbour's dot may cover it
+            assert np.abs(skeleton[v, x0 + u].astype(int) - colour[near]).max(axis=1).min() <= 40
+    drawn = frame_images(frame, stored)
+    changed = np.abs(drawn.astype(int) - plain).max(axis=2) > 30
+    assert 0.002 < changed.mean() < 0.2  # lines and dots, not a repainted image
+    dets = detections_of(stored.result)
+    ring = frame_images(frame, stored, skeleton=False)  # detections alone: their class colours
+    u, v = np.round(frame.intrinsics.project(dets[0].position)).astype(int)
+    patch = ring[v - 5:v + 6, u - 5:u + 6].reshape(-1, 3).astype(int)
+    assert np.abs(patch - colours.CLASS_COLOURS[dets[0].label]).max(axis=1).min() <= 40
+
+
+def test_every_colour_map_has_a_legend_made_from_it() -> None:
+    html = legend_html(0.1)
+    titles = ("depth", "residual", "segmentation", "joint confidence", "hypothesis score", "detection class",
+              "joint error")  # fmt: skip
+    assert all(f"<b>{title}" in html for title in titles)
+    assert "-100 mm" in html and "+100 mm" in html  # the residual's scale is the truncation's
+
+    def hexes(rgb) -> str:
+        return "#" + "".join(f"{int(c):02x}" for c in rgb)
+
+    assert hexes(colours.depth_colours(np.float32(0.5), 0.5, 5.0)) in html  # from the maps themselves
+    assert all(hexes(c) in html for c in colours.CLASS_COLOURS.values())
+    assert all(hexes(colours.LABEL_COLOURS[k]) in html for k in range(4))
 
 
 def test_exports_have_one_row_per_frame(tracked: Session, tmp_path: Path) -> None:
