@@ -6,10 +6,11 @@ longer of the two halves, not their sum. A thread does not do it (most of either
 interpreter lock: measured no faster); a process does. The process keeps the last frame's
 preprocessing, so only frames go to it and observations come back (about 1 MB each).
 
-The first frame is observed here while the process starts (its imports take a second or two),
-and its preprocessing goes with the second frame. If the process fails, the frames it had not
-observed are observed here, from the last observation that came back: the results are the same
-either way. `python -m tracker.pipeline FD` is the process's side.
+Frames are observed here until the process is up (its imports take a second or two), so a short
+recording never waits for it; the first frame sent to it carries the last preprocessing made
+here. If the process fails, the frames it had not observed are observed here, from the last
+observation that came back: the results are the same either way. `python -m tracker.pipeline
+FD` is the process's side.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import queue
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from multiprocessing.connection import Connection
 
@@ -42,6 +44,24 @@ class _ObservingProcess:
         self.outbox: queue.Queue[tuple | None] = queue.Queue()
         self.sender = threading.Thread(target=self._send_all, name="observe-send", daemon=True)
         self.sender.start()
+        self.ready = False
+        self.started = time.monotonic()
+
+    def is_ready(self) -> bool:
+        """Whether the process is up and taking frames, without waiting for it."""
+        if self.conn is None:
+            return False
+        if self.ready:
+            return True
+        try:
+            if not self.conn.poll(0):
+                if time.monotonic() - self.started > REPLY_WAIT_S:
+                    self.fail(f"did not start within {REPLY_WAIT_S:.0f} s")
+                return False
+            self.ready = self.conn.recv() == ("ready", None)
+        except (EOFError, OSError) as exc:
+            self.fail(f"stopped while starting ({exc or 'connection closed'})")
+        return self.ready
 
     def _send_all(self) -> None:
         while (message := self.outbox.get()) is not None:
@@ -91,18 +111,29 @@ def observations(frames: Iterator[Frame], params: TrackerParams) -> Iterator[Obs
     if first is None:
         return
     helper = _ObservingProcess()
+    handed = False  # whether the process has the preprocessing to carry on from
+
+    def send(frame: Frame | None, last: Observation) -> tuple[Frame, bool] | None:
+        """The next frame, and whether it went to the process (else it is observed here)."""
+        nonlocal handed
+        if frame is None:
+            return None
+        if not helper.is_ready():
+            handed = False
+            return frame, False
+        helper.send(frame, params, None if handed else last.pre)
+        handed = True
+        return frame, True
+
     try:
         last = observe(first, params, None)
-        pending = next(frames, None)
-        if pending is not None:
-            helper.send(pending, params, last.pre)
+        pending = send(next(frames, None), last)
         yield last
         while pending is not None:
-            obs = helper.receive()
-            last = obs if obs is not None else observe(pending, params, last.pre)
-            pending = next(frames, None)
-            if pending is not None and helper.conn is not None:
-                helper.send(pending, params, None)
+            frame, sent = pending
+            obs = helper.receive() if sent else None
+            last = obs if obs is not None else observe(frame, params, last.pre)
+            pending = send(next(frames, None), last)
             yield last
     finally:
         if helper.conn is not None:
@@ -113,6 +144,10 @@ def _serve(fd: int) -> None:
     """The process's loop: observe each frame sent, carrying on from the one before."""
     conn = Connection(fd)
     previous: Preprocessed | None = None
+    try:
+        conn.send(("ready", None))
+    except OSError:
+        return
     while True:
         try:
             message = conn.recv()
