@@ -61,17 +61,12 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Recording]
     return out
 
 
-# Which method tracks each asserted scene: leaving the view and coming back with the solver, the
-# 0.7 m jump (lost, then found by a fresh start) with the hill climb.
-METHOD = {"walk_out": "icp", "frame_gap": "climb"}
-
-
 @pytest.fixture(scope="module")
 def tracked(recordings: dict[str, Recording]) -> dict[str, TrackResult]:
     def params(name: str) -> TrackerParams:
         if name not in ACCURATE:
             return TrackerParams.from_dict(LIGHT)
-        return TrackerParams.from_dict(FAST).replace_path("search.method", METHOD[name])
+        return TrackerParams.from_dict(FAST).replace_path("search.method", "icp")  # as the debugger
 
     return {name: track_recording(rec, params(name)) for name, rec in recordings.items()}
 

@@ -146,6 +146,8 @@ class SolverParams:
                                  "each way, judged by the solver's objective")
     proposal_iterations: int = param(4, 0, 20, "", "iterations on a limb for each detection or "
                                      "recovery candidate")
+    lost_fraction: float = param(0.25, 0.05, 1.0, "", "share of pixels unexplained that counts as lost "
+                                 "with the solver (the climb's: init.lost_fraction)")
 
 
 @dataclass(frozen=True)

@@ -196,7 +196,7 @@ class Tracker:
             # its jump is no motion to carry on into the next frame, where it would fling it on.
             self.velocity[np.abs(wrap_yaw(best - tracked)) > 1e-6] = 0.0
         self.state = best
-        if unexplained > self.params.init.lost_fraction:
+        if unexplained > self._lost_fraction:
             self.lost_count += 1
             # A start that does not explain the view is no lock: start afresh on the next frame
             # rather than track a wrong pose for lost_frames (a bad first segmentation).
@@ -385,6 +385,12 @@ class Tracker:
     def _icp(self) -> bool:
         return self.params.search.method == "icp"
 
+    @property
+    def _lost_fraction(self) -> float:
+        """Share of pixels unexplained that counts as lost: the solver's own (a gradient solver
+        left behind by a jump stays near the subject and leaves less unexplained)."""
+        return self.params.solver.lost_fraction if self._icp else self.params.init.lost_fraction
+
     def _solve(self, lik: DepthLikelihood, start: np.ndarray, prior_fn: Objective | None,
                dofs: list[int] | None, iterations: int, targets: tuple[PointTarget, ...] = (),
                gaussian: Gaussian | None = None, render: bool = True) -> SearchResult:
@@ -461,7 +467,7 @@ class Tracker:
             # segmentation, someone crouching) must not fix the body's size for good.
             _, residual = lik.residual(self.model.skin_matrices(best.state[None])[0])
             unexplained = unexplained_fraction(residual, self.params.likelihood.truncation_m)
-            self._fit_shape = unexplained > self.params.init.lost_fraction
+            self._fit_shape = unexplained > self._lost_fraction
         return best
 
     def _restart_limbs(self, lik: DepthLikelihood, best: SearchResult, keep: int | None,
