@@ -111,6 +111,7 @@ def track_without_start_restarts(path: Path, search: dict,
     return joints
 
 
+@pytest.mark.slow  # 20+ s of hill climbing for an option that is off by default
 def test_restarts_while_tracking_find_the_limb_a_start_missed(tmp_path: Path) -> None:
     gt = raised_arm_recording(tmp_path / "raised.npz", frames=3)
     wrist = JOINT_NAMES.index("right_wrist")
