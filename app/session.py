@@ -24,7 +24,6 @@ import numpy as np
 
 from tracker.io.recording import Recording
 from tracker.params import TrackerParams
-from tracker.pipeline import RecordingObserver
 from tracker.result import FrameResult
 from tracker.smoothing import JointSmoother
 from tracker.tracker import Tracker
@@ -112,7 +111,6 @@ class Session:
         self._restart: int | None = None
         self._stop = False
         self._tracker: Tracker | None = None
-        self._observer = RecordingObserver(recording)
         self._smoother: JointSmoother | None = None  # the shown joints', with the tracker
         self.error: str | None = None
         self.busy_index: int | None = None  # the frame the worker is tracking now
@@ -189,7 +187,6 @@ class Session:
             traceback.print_exc()
             self.error = f"tracking stopped: {type(exc).__name__}: {exc}"
         finally:
-            self._observer.close()
             if self._tracker is not None:
                 self._tracker.close()
                 self._tracker = None
@@ -222,12 +219,7 @@ class Session:
                 continue
             self.busy_index = index
             t0 = time.perf_counter()
-            if params.pipelined:  # the next frame is observed in a second process meanwhile
-                obs = self._observer.observe(index, params, self._tracker.previous)
-                self._tracker.previous = obs.pre
-                result = self._tracker.track(obs)
-            else:
-                result = self._tracker.step(self.recording.frame(index))
+            result = self._tracker.step(self.recording.frame(index))
             seconds = time.perf_counter() - t0
             self.busy_index, self.starting = None, False
             joints = self._smoother.update(result.estimate.joints, result.estimate.time)

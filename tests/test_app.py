@@ -31,7 +31,6 @@ from tracker.model.body import BodyModel
 from tracker.observe.detect import Detection
 from tracker.params import TrackerParams
 from tracker.smoothing import smooth_joints
-from tracker.track import track_recording
 
 N_FRAMES = 6  # the first frames of the bundled walk recording (with ground truth)
 
@@ -452,26 +451,3 @@ def test_the_debugger_tracks_with_the_solver_unless_told_otherwise() -> None:
     assert debugger_params('{"detect": false}').search.method == "icp"
     assert not debugger_params('{"detect": false}').detect
     assert debugger_params('{"search": {"method": "climb"}}').search.method == "climb"
-
-
-def joints_of(session: Session) -> np.ndarray:
-    """The stored raw joints, as a result file holds them (float32)."""
-    return np.array([s.result.estimate.joints for s in session.store.items()], np.float32)
-
-
-def test_the_session_observes_ahead_and_tracks_as_one_frame_at_a_time(tmp_path: Path) -> None:
-    """The debugger's worker observes the next frame in a second process (the default); its
-    results are those of tracking one frame at a time, also after a re-track from the middle."""
-    walk = first_frames("walk", 5, tmp_path)
-    params = TrackerParams.from_dict({"search": {"method": "icp"}, "init": {"fit_body": False},
-                                      "solver": {"start_limb_poses": 0}})  # a quick start
-    plain = track_recording(walk, params.replace_path("pipelined", False)).joints
-    session = Session(walk, params)
-    try:
-        assert session.wait_for(5, 300), session.error
-        np.testing.assert_array_equal(joints_of(session), plain)
-        session.retrack_from(2)
-        assert session.wait_for(5, 300), session.error
-        np.testing.assert_array_equal(joints_of(session), plain)
-    finally:
-        session.close()

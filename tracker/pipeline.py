@@ -21,11 +21,11 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Generator, Iterator
+from collections.abc import Iterator
 from multiprocessing.connection import Connection
 
 from tracker.io.helper_process import start_helper
-from tracker.io.recording import Frame, Recording
+from tracker.io.recording import Frame
 from tracker.observe.observation import Observation, observe
 from tracker.observe.preprocess import Preprocessed
 from tracker.params import TrackerParams
@@ -104,10 +104,9 @@ class _ObservingProcess:
             self.process.wait()
 
 
-def observations(frames: Iterator[Frame], params: TrackerParams,
-                 previous: Preprocessed | None = None) -> Generator[Observation, None, None]:
+def observations(frames: Iterator[Frame], params: TrackerParams) -> Iterator[Observation]:
     """Each frame's observation in order, the next one made in the observing process while the
-    consumer works on this one; `previous`: the preprocessing of the frame before the first."""
+    consumer works on this one. `params` is read as each frame is sent."""
     first = next(frames, None)
     if first is None:
         return
@@ -127,7 +126,7 @@ def observations(frames: Iterator[Frame], params: TrackerParams,
         return frame, True
 
     try:
-        last = observe(first, params, previous)
+        last = observe(first, params, None)
         pending = send(next(frames, None), last)
         yield last
         while pending is not None:
@@ -139,34 +138,6 @@ def observations(frames: Iterator[Frame], params: TrackerParams,
     finally:
         if helper.conn is not None:
             helper.stop()
-
-
-class RecordingObserver:
-    """Observations of a recording's frames from any index on, for a consumer that may seek: a
-    run of consecutive frames is observed ahead (`observations`); a seek or other parameters
-    start a new run."""
-
-    def __init__(self, recording: Recording) -> None:
-        self.recording = recording
-        self._stream: Generator[Observation, None, None] | None = None
-        self._next = -1
-        self._params: TrackerParams | None = None
-
-    def observe(self, index: int, params: TrackerParams, previous: Preprocessed | None) -> Observation:
-        """Frame `index` observed; `previous` is used when a new run starts there."""
-        if self._stream is None or index != self._next or params != self._params:
-            self.close()
-            frames = (self.recording.frame(i) for i in range(index, len(self.recording)))
-            self._stream, self._params = observations(frames, params, previous), params
-        obs = next(self._stream)
-        self._next = index + 1
-        return obs
-
-    def close(self) -> None:
-        """End the run and its observing process."""
-        if self._stream is not None:
-            self._stream.close()
-            self._stream = None
 
 
 def _serve(fd: int) -> None:
