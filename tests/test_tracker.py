@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from helpers import INTR, RECORDINGS, REPO, SENSOR
 
+import tracker.track as track_module
 from tracker.bench.synth import Scene, plane_depths
 from tracker.io.recording import JOINT_NAMES, load_recording, save_recording
 from tracker.io.results import load_result
@@ -166,13 +167,16 @@ def test_track_gives_nan_rows_when_nobody_is_there_and_recovers(leaving) -> None
     assert list(result.extras["status"][3:8]) == ["tracking"] + ["no_subject"] * 3 + ["started"]
 
 
-def test_observing_the_next_frame_while_tracking_changes_no_result(leaving) -> None:
-    """The command line tracks pipelined (the default); one frame at a time gives the same joints,
-    through the person leaving, the empty frames and the start again."""
+def test_observing_the_next_frame_while_tracking_changes_no_result(leaving, monkeypatch) -> None:
+    """Tracked with the next frame observed in a second process (as recordings longer than
+    PIPELINE_MIN_FRAMES are), the joints are those the command line wrote for this short one,
+    one frame at a time, through the person leaving, the empty frames and the start again."""
     path, out, _ = leaving
-    params = TrackerParams.from_json((out.parent / "p.json").read_text()).replace_path("pipelined", False)
-    one_at_a_time = track_recording(load_recording(path), params)
-    np.testing.assert_array_equal(one_at_a_time.joints, load_result(out).joints)
+    monkeypatch.setattr(track_module, "PIPELINE_MIN_FRAMES", 0)
+    params = TrackerParams.from_json((out.parent / "p.json").read_text())
+    assert params.pipelined
+    observed_ahead = track_recording(load_recording(path), params)
+    np.testing.assert_array_equal(observed_ahead.joints, load_result(out).joints)
 
 
 def test_cli_refuses_malformed_input_with_one_line(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ from tracker.result import FrameResult, ResultWriter
 from tracker.tracker import Tracker
 
 MIN_CAMERA_HEIGHT_M = 0.2  # `--camera auto` takes a floor found nearer than this for none
+PIPELINE_MIN_FRAMES = 15  # fewer frames are done before the observing process pays for its start
 CAMERAS = ("auto", "upright")
 """`--camera`: auto finds the floor in the first frames; upright takes the images as they are."""
 
@@ -27,11 +28,13 @@ def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[
     """Each frame's result and the wall-clock seconds since the one before, in order.
 
     With `params.pipelined` the next frame is observed (preprocessed, its detections found) in a
-    second process while this one is tracked (tracker.pipeline); the results are the same."""
+    second process while this one is tracked (tracker.pipeline); the results are the same. Not
+    for recordings of PIPELINE_MIN_FRAMES or fewer: the process's start (about a second and a half
+    of CPU) would not pay for itself there."""
     tracker = Tracker(params)
     try:
         t = time.perf_counter()
-        if params.pipelined:
+        if params.pipelined and len(recording) > PIPELINE_MIN_FRAMES:
             for obs in observations(iter(recording), params):
                 tracker.previous = obs.pre
                 result = tracker.track(obs)
