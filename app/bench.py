@@ -23,13 +23,16 @@ panel images, measures over repeated passes through the stored frames:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import socket
 import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -123,24 +126,33 @@ def measure_draw(server: viser.ViserServer, session: Session, passes: int,
     }  # fmt: skip
 
 
+@contextlib.contextmanager
+def chromium_page(server: viser.ViserServer, ready_js: str, timeout_ms: int) -> Iterator[Any]:
+    """A headless Chromium page (1280x800, a fresh profile) on the server, once `ready_js` holds."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+        browser = p.chromium.launch_persistent_context(
+            profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
+            viewport={"width": 1280, "height": 800},
+        )  # fmt: skip
+        try:
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            page.wait_for_function(ready_js, timeout=timeout_ms)
+            yield page
+        finally:
+            browser.close()
+
+
 def measure_playback(server: viser.ViserServer, session: Session, seconds: float) -> float:
     """Frames per second shown while playing stored frames (a browser watching when possible)."""
     debugger = Debugger(server, session, fine_mesh=False, autoplay=True)
     try:
         if CHROMIUM.exists():
-            from playwright.sync_api import sync_playwright
-
-            with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-                browser = p.chromium.launch_persistent_context(
-                    profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
-                    viewport={"width": 1280, "height": 800},
-                )  # fmt: skip
-                page = browser.new_page()
-                page.goto(f"http://127.0.0.1:{server.get_port()}")
-                page.wait_for_function("window.__viserSceneTree !== undefined", timeout=60000)
+            with chromium_page(server, "window.__viserSceneTree !== undefined", 60000):
                 time.sleep(seconds)
                 fps = debugger.playback_fps()
-                browser.close()
         else:
             time.sleep(seconds)
             fps = debugger.playback_fps()
@@ -172,22 +184,13 @@ VIEWPORTS = ((1280, 800), (640, 400))
 def measure_gui_round_trip(recording: Recording, trials: int) -> dict[str, float]:
     """GUI round trip (ms) in a headless Chromium while the recording is being tracked, on a
     server of its own (a second Debugger on one server would add a second set of controls)."""
-    from playwright.sync_api import sync_playwright
-
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     session = Session(recording, TrackerParams())
     debugger = Debugger(server, session, fine_mesh=False, autoplay=True)
     latencies: dict[tuple[int, int], list[float]] = {size: [] for size in VIEWPORTS}
     try:
-        with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
-            browser = p.chromium.launch_persistent_context(
-                profile, executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
-                viewport={"width": 1280, "height": 800},
-            )  # fmt: skip
-            page = browser.new_page()
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            page.wait_for_function("'/world/cloud' in (window.__viserSceneTree?.getState() ?? {})",
-                                   timeout=120000)  # fmt: skip
+        with chromium_page(server, "'/world/cloud' in (window.__viserSceneTree?.getState() ?? {})",
+                           120000) as page:  # fmt: skip
             page.get_by_text("point cloud", exact=True).wait_for(timeout=60000)
             # Timed while frames stream in: past the automatic start, when the page is idle.
             session.wait_for(1, 600)
@@ -202,7 +205,6 @@ def measure_gui_round_trip(recording: Recording, trials: int) -> dict[str, float
                     if trial >= WARM_UP:
                         latencies[size].append(float("inf") if ms is None else float(ms))
                     time.sleep(float(rng.uniform(0.1, 0.4)))
-            browser.close()
         tracked = len(session.store) - before
     finally:
         debugger.close(wait_s=2.0)

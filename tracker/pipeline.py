@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import logging
 import queue
-import subprocess
 import sys
 import threading
 import time
 from collections.abc import Iterator
 from multiprocessing.connection import Connection
 
-from tracker.io.helper_process import start_helper
+from tracker.io.helper_process import end_helper, start_helper
 from tracker.io.recording import Frame
 from tracker.observe.observation import Observation, observe
 from tracker.observe.preprocess import Preprocessed
@@ -91,17 +90,10 @@ class _ObservingProcess:
         self.stop()
 
     def stop(self) -> None:
-        self.outbox.put(("stop",))
-        self.outbox.put(None)
+        self.outbox.put(None)  # the frames queued before go first
         self.sender.join(STOP_WAIT_S)
-        if self.conn is not None:
-            self.conn.close()
-            self.conn = None
-        try:
-            self.process.wait(STOP_WAIT_S)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
+        conn, self.conn = self.conn, None
+        end_helper(self.process, conn, STOP_WAIT_S)
 
 
 def observations(frames: Iterator[Frame], params: TrackerParams) -> Iterator[Observation]:

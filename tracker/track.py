@@ -34,21 +34,23 @@ def track_frames(recording: Recording, params: TrackerParams) -> Iterator[tuple[
     tracker = Tracker(params)
     try:
         t = time.perf_counter()
-        if params.pipelined and len(recording) > PIPELINE_MIN_FRAMES:
-            for obs in observations(iter(recording), params):
-                tracker.previous = obs.pre
-                result = tracker.track(obs)
-                now = time.perf_counter()
-                yield result, now - t
-                t = now
-            return
-        for frame in recording:
-            result = tracker.step(frame)
+        for result in _results(tracker, recording, params):
             now = time.perf_counter()
             yield result, now - t
             t = now
     finally:
         tracker.close()
+
+
+def _results(tracker: Tracker, recording: Recording, params: TrackerParams) -> Iterator[FrameResult]:
+    """`tracker`'s result of each frame, pipelined or one at a time as `track_frames` says."""
+    if params.pipelined and len(recording) > PIPELINE_MIN_FRAMES:
+        for obs in observations(iter(recording), params):
+            tracker.previous = obs.pre
+            yield tracker.track(obs)
+    else:
+        for frame in recording:
+            yield tracker.step(frame)
 
 
 def track_recording(

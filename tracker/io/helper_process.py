@@ -17,7 +17,8 @@ from pathlib import Path
 
 
 def start_helper(module: str) -> tuple[subprocess.Popen, Connection]:
-    """`python -m module FD` with FD its end of a socket pair; the process and our end."""
+    """`python -m module FD` with FD its end of a socket pair; the process and our end (see
+    `end_helper`)."""
     ours, theirs = socket.socketpair()
     root = str(Path(__file__).resolve().parents[2])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
@@ -26,3 +27,19 @@ def start_helper(module: str) -> tuple[subprocess.Popen, Connection]:
                                pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, env=env)
     theirs.close()
     return process, Connection(ours.detach())
+
+
+def end_helper(process: subprocess.Popen, conn: Connection | None, wait_s: float) -> None:
+    """Ask the helper to stop (when its connection is still open), close our end, and wait up to
+    `wait_s` for it to exit before killing it."""
+    if conn is not None:
+        try:
+            conn.send(("stop",))
+        except OSError:
+            pass  # already gone
+        conn.close()
+    try:
+        process.wait(wait_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()

@@ -16,7 +16,6 @@ the pool goes on without it.
 from __future__ import annotations
 
 import logging
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -24,7 +23,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
-from tracker.io.helper_process import start_helper
+from tracker.io.helper_process import end_helper, start_helper
 from tracker.io.recording import Intrinsics
 from tracker.likelihood.gl import GLDepthRenderer
 from tracker.likelihood.render import DepthRenderer, ErrorModel
@@ -98,18 +97,8 @@ class _Helper:
         self.stop()
 
     def stop(self) -> None:
-        if self.conn is not None:
-            try:
-                self.conn.send(("stop",))
-            except OSError:
-                pass
-            self.conn.close()
-            self.conn = None
-        try:
-            self.process.wait(STOP_WAIT_S)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
+        conn, self.conn = self.conn, None
+        end_helper(self.process, conn, STOP_WAIT_S)
 
 
 class PooledRenderer(DepthRenderer):
